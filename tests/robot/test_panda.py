@@ -1,0 +1,61 @@
+import mujoco
+import numpy as np
+import pytest
+
+from eril.robot import panda
+
+
+@pytest.fixture(scope="module")
+def model():
+    return panda.build_panda_model()
+
+
+def test_forward_kinematics_matches_independent_dh_chain(model):
+    data = mujoco.MjData(model)
+    flange_in_hand = np.array([0.0, 0.0, 0.0])  # the hand body origin is the flange
+    hand = model.body("hand").id
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        q = rng.uniform(panda.Q_MIN, panda.Q_MAX)
+        data.qpos[:7] = q
+        mujoco.mj_kinematics(model, data)
+        pose = panda.dh_forward_kinematics(q)
+        np.testing.assert_allclose(data.xpos[hand], pose[:3, 3] + flange_in_hand, atol=1e-12)
+        # The hand is the flange rotated -45 deg about z.
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, panda.HAND_QUAT_ON_FLANGE)
+        np.testing.assert_allclose(data.xmat[hand].reshape(3, 3), pose[:3, :3] @ rot.reshape(3, 3), atol=1e-12)
+
+
+def test_tcp_is_between_the_fingertips(model):
+    data = mujoco.MjData(model)
+    data.qpos[:7] = panda.Q_HOME
+    mujoco.mj_kinematics(model, data)
+    pose = panda.dh_forward_kinematics(panda.Q_HOME)
+    tcp = data.site("tcp").xpos
+    np.testing.assert_allclose(tcp, pose[:3, 3] + pose[:3, 2] * panda.TCP_OFFSET, atol=1e-12)
+
+
+def test_total_mass_is_the_identified_panda(model):
+    # links 0-7 (Gaz et al.) + hand 0.73 + two fingers 0.015
+    assert model.body_mass.sum() == pytest.approx(17.451901, abs=1e-6)
+    assert panda.total_mass() == pytest.approx(model.body_mass.sum())
+
+
+def test_limits_are_in_the_model(model):
+    for i in range(7):
+        np.testing.assert_allclose(model.jnt_range[i], [panda.Q_MIN[i], panda.Q_MAX[i]])
+        np.testing.assert_allclose(model.jnt_actfrcrange[i], [-panda.TAU_MAX[i], panda.TAU_MAX[i]])
+        assert model.jnt_actfrclimited[i]
+
+
+def test_torque_limits_are_enforced(model):
+    data = mujoco.MjData(model)
+    data.qpos[:7] = panda.Q_HOME
+    data.ctrl[:7] = panda.Q_HOME + np.array([1.5, -1.0, 1.5, 1.0, -1.5, 1.0, 1.5])  # huge errors
+    peak = np.zeros(7)
+    for _ in range(50):
+        mujoco.mj_step(model, data)
+        peak = np.maximum(peak, np.abs(data.qfrc_actuator[:7]))
+    assert np.all(peak <= panda.TAU_MAX + 1e-9)
+    assert np.all(peak >= panda.TAU_MAX - 1e-6)  # every joint saturated at its limit
