@@ -164,6 +164,11 @@ class PandaSim:
         self._plan_count = 0
         self._meter = _Meter()
         self.stats = ExecutionStats()
+        # Called every control tick (0.05 s) in every phase: ``task_tick`` first (a task that
+        # monitors events, e.g. the order buttons are pressed in), then ``on_tick`` (videos,
+        # viewers, loggers).
+        self.task_tick: Callable[[], None] | None = None
+        self.on_tick: Callable[[], None] | None = None
         self.held: list[str] = []
         robot = scene.robot
         self._finger_geom = np.zeros(self.model.ngeom, dtype=bool)
@@ -418,6 +423,10 @@ class PandaSim:
             if i % check_every == 0 and d.ncon:
                 self._check_arm_contacts()
             if (i + 1) % TICK_STEPS == 0:
+                if self.task_tick is not None:
+                    self.task_tick()
+                if self.on_tick is not None:
+                    self.on_tick()
                 if d.warning[bad_qacc].number != warnings_before or not np.isfinite(qvel_arm).all():
                     meter.n = k + 1
                     raise SimulationError(

@@ -1,0 +1,135 @@
+"""Scripted demonstrations, generated as RLBench generates them.
+
+For each waypoint of the task: evaluate its pose (the task's hook), execute it as a key
+action with the simulation core (straight line only if the waypoint says ``linear``,
+collisions ignored if it says ``ignore_collisions``), recording every physics step, then
+apply its gripper instruction. A demo whose success check fails, or whose waypoint cannot be
+reached, is retried from a fresh seed (RLBench retries up to 10 times).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from eril.errors import ErilError, InvalidActionError, SimulationError
+from eril.sim.executor import ActionResult, PandaSim, SimConfig
+from eril.sim.key_action import KeyAction
+from eril.tasks.base import Task
+from eril.tasks.registry import make_task
+
+MAX_ATTEMPTS = 10
+
+
+@dataclass
+class KeyActionRecord:
+    """One executed key action of a demo: what the learning code needs about it."""
+
+    k: int  # key-action index in the episode (the step-count feature)
+    waypoint: str
+    action: np.ndarray  # (9,) the key action a_k
+    robot_state: np.ndarray  # (21,) s_k at the start of the key action
+    task_state: np.ndarray  # task low-dim state at the start
+    gripper_opening: float | None  # the demo's finer gripper command, if any
+    linear_only: bool
+    result: ActionResult
+
+
+@dataclass
+class DemoRecord:
+    task: str
+    variation: int
+    seed: int  # the seed asked for
+    attempt_seed: int  # the seed of the attempt that produced this record
+    attempts: int
+    success: bool
+    key_actions: list[KeyActionRecord] = field(default_factory=list)
+    failure: str | None = None  # why the last attempt failed
+    wall_time: float = 0.0  # s
+
+    @property
+    def work(self) -> float:
+        """Trajectory work E in J (paper Eq. 2)."""
+        return float(sum(r.result.work for r in self.key_actions))
+
+    @property
+    def n_steps(self) -> int:
+        return int(sum(r.result.n_steps for r in self.key_actions))
+
+
+def attempt_seed(seed: int, attempt: int) -> int:
+    """Seed of retry ``attempt`` of demo ``seed``: independent streams, stable across runs."""
+    return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
+
+
+class DemoRunner:
+    """Builds a task's scene once and runs seeded demos in it."""
+
+    def __init__(self, task: str | Task, sim_config: SimConfig | None = None):
+        self.task = make_task(task) if isinstance(task, str) else task
+        self.scene = self.task.build_scene()
+        self.sim = PandaSim(self.scene, config=sim_config)
+
+    def reset(self, variation: int, seed: int) -> None:
+        self.task.reset(self.sim, variation, np.random.default_rng(seed))
+
+    def run(
+        self,
+        variation: int,
+        seed: int,
+        max_attempts: int = MAX_ATTEMPTS,
+        on_attempt: Callable[[int], None] | None = None,
+    ) -> DemoRecord:
+        """One successful demo (or a failed record after ``max_attempts``)."""
+        start = time.perf_counter()
+        record = DemoRecord(self.task.name, variation, seed, seed, 0, False)
+        for attempt in range(max_attempts):
+            s = attempt_seed(seed, attempt)
+            if on_attempt is not None:
+                on_attempt(attempt)
+            record = DemoRecord(self.task.name, variation, seed, s, attempt + 1, False)
+            try:
+                self.reset(variation, s)
+                self.execute_waypoints(record)
+                record.success = self.task.check_success(self.sim)
+                if not record.success:
+                    record.failure = "the success condition does not hold after the last waypoint"
+            except (InvalidActionError, SimulationError) as exc:
+                record.failure = f"{type(exc).__name__}: {exc}"
+            if record.success:
+                break
+        record.wall_time = time.perf_counter() - start
+        return record
+
+    def execute_waypoints(self, record: DemoRecord) -> None:
+        """Execute the current episode's waypoints (after :meth:`reset`), appending to ``record``."""
+        sim, task = self.sim, self.task
+        gripper_open = 1.0
+        for k, wp in enumerate(task.waypoints(sim)):
+            pos, quat = wp.pose()
+            if wp.gripper is not None:
+                gripper_open = 1.0 if wp.gripper > 0.5 else 0.0
+            opening = None if wp.gripper in (None, 0.0, 1.0) else float(wp.gripper)
+            action = KeyAction.from_array(
+                np.concatenate([pos, quat, [gripper_open, float(wp.ignore_collisions)]])
+            )
+            robot_state = sim.observe().to_vector()
+            task_state = task.low_dim_state(sim).copy()
+            if opening is None and wp.gripper is None:
+                # "keep": repeat the current command, including a finer one from before
+                opening = float(sim.data.ctrl[14] / 0.04)
+            result = sim.execute(action, linear_only=wp.linear, gripper_opening=opening)
+            record.key_actions.append(
+                KeyActionRecord(k, wp.name, action.to_array(), robot_state, task_state, opening, wp.linear, result)
+            )
+
+
+def run_demo(task: str, variation: int, seed: int, sim_config: SimConfig | None = None) -> DemoRecord:
+    """Convenience: build the task and run one demo."""
+    return DemoRunner(task, sim_config).run(variation, seed)
+
+
+__all__ = ["DemoRecord", "DemoRunner", "ErilError", "KeyActionRecord", "run_demo"]
