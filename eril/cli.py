@@ -12,6 +12,60 @@ from eril.errors import ErilError
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    if args.task is None:
+        return _showcase(args)
+    from eril.tasks.demo import DemoRunner
+    from eril.tasks.media import record_demo_video
+
+    runner = DemoRunner(args.task)
+    variation = args.variation if args.variation is not None else args.seed % runner.task.num_variations
+    if not 0 <= variation < runner.task.num_variations:
+        raise ErilError(f"{args.task} has variations 0..{runner.task.num_variations - 1}, got {variation}")
+    print(f"{args.task}, variation {variation}: {runner.task.describe(variation)} (seed {args.seed})")
+    if args.video:
+        record = record_demo_video(runner, variation, args.seed, args.video, camera=args.camera)
+    else:
+        record = runner.run(variation, args.seed)
+    print(f"{'k':>2}  {'waypoint':<22} {'motion':<10} {'work [J]':>9} {'steps':>6} {'|dq| [rad]':>10} {'collided':>8}")
+    for ka in record.key_actions:
+        r = ka.result
+        print(
+            f"{ka.k:>2}  {ka.waypoint:<22} {r.motion:<10} {r.work:>9.2f} {r.n_steps:>6} "
+            f"{r.joint_path_length:>10.3f} {str(r.collided):>8}"
+        )
+    status = "success" if record.success else f"FAILED ({record.failure})"
+    print(
+        f"{status} after {record.attempts} attempt(s); total work E = {record.work:.2f} J over "
+        f"{len(record.key_actions)} key actions, {record.n_steps} physics steps, {record.wall_time:.2f} s wall"
+    )
+    if args.video:
+        print(f"wrote {args.video}")
+    return 0 if record.success else 1
+
+
+def _cmd_tasks(args: argparse.Namespace) -> int:
+    from eril.tasks import TASK_NAMES, task_class
+
+    print(f"{'task':<30} {'variations':>10} {'RLBench keyframes':>18}  first variation")
+    for name in TASK_NAMES:
+        cls = task_class(name)
+        print(f"{name:<30} {cls.num_variations:>10} {cls.rlbench_keyframes:>18.1f}  {cls().describe(0)}")
+    return 0
+
+
+def _cmd_sheet(args: argparse.Namespace) -> int:
+    from eril.tasks.media import contact_sheet
+    from eril.tasks.registry import parse_task_list
+
+    records = contact_sheet(parse_task_list(args.tasks), args.out, seed=args.seed, camera=args.camera)
+    for r in records:
+        if r is not None:
+            print(f"{r.task:<30} v{r.variation:<3} {'ok' if r.success else 'FAILED'}  {r.work:8.1f} J")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _showcase(args: argparse.Namespace) -> int:
     from eril.sim.showcase import build_showcase_sim, run_showcase
 
     start = time.perf_counter()
@@ -69,10 +123,25 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eril", description="Energy-regularised imitation learning (MuJoCo Panda).")
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="execute a scripted sequence of key actions and print the work per key action")
-    demo.add_argument("--seed", type=int, default=0, help="seed of the planner and IK restarts")
-    demo.add_argument("--out", type=str, default=None, help="directory for demo.json (actions, work, config)")
+    demo = sub.add_parser(
+        "demo",
+        help="run a scripted demo, print the work per key action (no --task: pick-and-place in the bare scene)",
+    )
+    demo.add_argument("--task", type=str, default=None, help="task name (see `eril tasks`)")
+    demo.add_argument("--variation", type=int, default=None, help="variation index (default: seed mod variations)")
+    demo.add_argument("--seed", type=int, default=0, help="episode seed (placement, planner, IK restarts)")
+    demo.add_argument("--video", type=str, default=None, help="write a video of the demo (.mp4 or .gif)")
+    demo.add_argument("--camera", type=str, default="front", help="camera of the video")
+    demo.add_argument("--out", type=str, default=None, help="(bare-scene demo) directory for demo.json")
     demo.set_defaults(func=_cmd_demo)
+    tasks = sub.add_parser("tasks", help="list the tasks with their variation counts")
+    tasks.set_defaults(func=_cmd_tasks)
+    sheet = sub.add_parser("sheet", help="PNG contact sheet: every task at reset and after its demo")
+    sheet.add_argument("--tasks", type=str, default="all", help="'all' or comma-separated names")
+    sheet.add_argument("--out", type=str, default="task_sheet.png")
+    sheet.add_argument("--seed", type=int, default=0)
+    sheet.add_argument("--camera", type=str, default="front")
+    sheet.set_defaults(func=_cmd_sheet)
     return parser
 
 

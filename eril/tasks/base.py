@@ -124,7 +124,7 @@ class Task(ABC):
     def success(self, sim: PandaSim) -> bool:
         """Whether the task is solved in the current state (kinematics are up to date)."""
 
-    def on_tick(self, sim: PandaSim) -> None:
+    def on_tick(self, sim: PandaSim) -> None:  # noqa: B027  (optional hook, empty by default)
         """Called every control tick (0.05 s) during execution; override to monitor events."""
 
     def low_dim_state(self, sim: PandaSim) -> np.ndarray:

@@ -113,9 +113,7 @@ class DemoRunner:
             if wp.gripper is not None:
                 gripper_open = 1.0 if wp.gripper > 0.5 else 0.0
             opening = None if wp.gripper in (None, 0.0, 1.0) else float(wp.gripper)
-            action = KeyAction.from_array(
-                np.concatenate([pos, quat, [gripper_open, float(wp.ignore_collisions)]])
-            )
+            action = KeyAction.from_array(np.concatenate([pos, quat, [gripper_open, float(wp.ignore_collisions)]]))
             robot_state = sim.observe().to_vector()
             task_state = task.low_dim_state(sim).copy()
             if opening is None and wp.gripper is None:
