@@ -65,6 +65,46 @@ def _cmd_sheet(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from eril.data.collect import CollectConfig, collect
+    from eril.tasks.registry import parse_task_list
+
+    config = CollectConfig(
+        tasks=parse_task_list(args.tasks),
+        demos=args.demos,
+        out=args.out,
+        workers=args.workers,
+        seed=args.seed,
+        cameras=[c for c in args.cameras.split(",") if c] if args.cameras else [],
+        shard_size=args.shard_size,
+    )
+    summary = collect(config, command=" ".join(["eril", *sys.argv[1:]]))
+    print(
+        f"{summary['episodes']} episodes in {args.out} ({summary['new_episodes']} new, "
+        f"{100 * summary['success']:.1f} % successful); {summary['wall_s']:.1f} s, "
+        f"{summary['new_episodes'] / max(summary['wall_s'], 1e-9):.2f} episodes/s, "
+        f"{summary['physics_steps'] / max(summary['wall_s'], 1e-9):.0f} physics steps/s"
+    )
+    return 0
+
+
+def _cmd_filter(args: argparse.Namespace) -> int:
+    from eril.data.filtering import FilterConfig, filter_dataset
+
+    config = FilterConfig(min_cluster_fraction=args.min_cluster_fraction, min_samples=args.min_samples)
+    table = filter_dataset(args.dataset, config)
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+    print(f"atypical flags written to {args.dataset}/data; plots in {args.dataset}/plots")
+    return 0
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from eril.data.inspect import summarize
+
+    print(summarize(args.dataset).to_string(index=False, float_format=lambda v: f"{v:.2f}"))
+    return 0
+
+
 def _showcase(args: argparse.Namespace) -> int:
     from eril.sim.showcase import build_showcase_sim, run_showcase
 
@@ -142,6 +182,23 @@ def build_parser() -> argparse.ArgumentParser:
     sheet.add_argument("--seed", type=int, default=0)
     sheet.add_argument("--camera", type=str, default="front")
     sheet.set_defaults(func=_cmd_sheet)
+    col = sub.add_parser("collect", help="scripted demos -> a work-labelled dataset (resumable, parallel)")
+    col.add_argument("--tasks", default="all", help="'all' or comma-separated task names")
+    col.add_argument("--demos", type=int, default=100, help="episodes per task (the paper: 100)")
+    col.add_argument("--out", required=True, help="dataset directory")
+    col.add_argument("--workers", type=int, default=1, help="worker processes")
+    col.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds derive from it)")
+    col.add_argument("--cameras", default="", help="comma-separated cameras to store at each keyframe")
+    col.add_argument("--shard-size", type=int, default=10, help="episodes per shard file")
+    col.set_defaults(func=_cmd_collect)
+    filt = sub.add_parser("filter", help="flag atypical key actions with HDBSCAN (adds an 'atypical' column)")
+    filt.add_argument("dataset")
+    filt.add_argument("--min-cluster-fraction", type=float, default=0.10)
+    filt.add_argument("--min-samples", type=int, default=5)
+    filt.set_defaults(func=_cmd_filter)
+    insp = sub.add_parser("inspect", help="summary table of a dataset")
+    insp.add_argument("dataset")
+    insp.set_defaults(func=_cmd_inspect)
     return parser
 
 

@@ -82,8 +82,13 @@ class DemoRunner:
         seed: int,
         max_attempts: int = MAX_ATTEMPTS,
         on_attempt: Callable[[int], None] | None = None,
+        before_action: Callable[[int], None] | None = None,
     ) -> DemoRecord:
-        """One successful demo (or a failed record after ``max_attempts``)."""
+        """One successful demo (or a failed record after ``max_attempts``).
+
+        ``on_attempt(attempt)`` is called before every attempt, ``before_action(k)`` before
+        every key action (e.g. to render the cameras at the keyframe).
+        """
         start = time.perf_counter()
         record = DemoRecord(self.task.name, variation, seed, seed, 0, False)
         for attempt in range(max_attempts):
@@ -93,7 +98,7 @@ class DemoRunner:
             record = DemoRecord(self.task.name, variation, seed, s, attempt + 1, False)
             try:
                 self.reset(variation, s)
-                self.execute_waypoints(record)
+                self.execute_waypoints(record, before_action)
                 record.success = self.task.check_success(self.sim)
                 if not record.success:
                     record.failure = "the success condition does not hold after the last waypoint"
@@ -104,7 +109,7 @@ class DemoRunner:
         record.wall_time = time.perf_counter() - start
         return record
 
-    def execute_waypoints(self, record: DemoRecord) -> None:
+    def execute_waypoints(self, record: DemoRecord, before_action: Callable[[int], None] | None = None) -> None:
         """Execute the current episode's waypoints (after :meth:`reset`), appending to ``record``."""
         sim, task = self.sim, self.task
         gripper_open = 1.0
@@ -114,6 +119,8 @@ class DemoRunner:
                 gripper_open = 1.0 if wp.gripper > 0.5 else 0.0
             opening = None if wp.gripper in (None, 0.0, 1.0) else float(wp.gripper)
             action = KeyAction.from_array(np.concatenate([pos, quat, [gripper_open, float(wp.ignore_collisions)]]))
+            if before_action is not None:
+                before_action(k)
             robot_state = sim.observe().to_vector()
             task_state = task.low_dim_state(sim).copy()
             if opening is None and wp.gripper is None:

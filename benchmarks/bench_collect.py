@@ -1,0 +1,49 @@
+"""Collection throughput with 1 and 2 worker processes (issue target: 12 tasks x 100 demos
+in under 20 minutes with 2 workers).
+
+Run: python benchmarks/bench_collect.py [--tasks all] [--demos 10]
+Collects the same episodes twice into temporary directories, with 1 and with 2 workers, and
+prints wall time, episodes/s, physics steps/s, the scaling ratio, and the projected time for
+the paper's 100 demos per task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+from eril.data.collect import CollectConfig, collect
+from eril.data.dataset import load_key_actions
+from eril.tasks.registry import parse_task_list
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--tasks", default="all")
+    parser.add_argument("--demos", type=int, default=10)
+    args = parser.parse_args()
+    tasks = parse_task_list(args.tasks)
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for workers in (1, 2):
+            out = Path(tmp) / f"w{workers}"
+            config = CollectConfig(tasks=tasks, demos=args.demos, out=str(out), workers=workers, shard_size=5)
+            results[workers] = collect(config, command="bench")
+        same = (
+            load_key_actions(Path(tmp) / "w1")["action_work"].to_numpy().tobytes()
+            == load_key_actions(Path(tmp) / "w2")["action_work"].to_numpy().tobytes()
+        )
+    for workers, r in results.items():
+        print(
+            f"{workers} worker(s): {r['wall_s']:7.1f} s, {r['episodes'] / r['wall_s']:5.2f} episodes/s, "
+            f"{r['physics_steps'] / r['wall_s']:8.0f} physics steps/s, success {100 * r['success']:.1f} %"
+        )
+    ratio = results[1]["wall_s"] / results[2]["wall_s"]
+    per_episode = results[2]["wall_s"] / results[2]["episodes"]
+    print(f"scaling 1 -> 2 workers: {ratio:.2f}x; work labels bit-identical across worker counts: {same}")
+    print(f"projected {len(tasks)} tasks x 100 demos with 2 workers: {per_episode * 100 * len(tasks) / 60:.1f} min")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Work-labelled datasets: collection, keyframes, the on-disk format, HDBSCAN filtering."""

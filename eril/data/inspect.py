@@ -1,0 +1,36 @@
+"""``eril inspect``: what a dataset holds, per task."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from eril.data.dataset import load_episodes, load_key_actions
+from eril.data.schema import read_info
+
+
+def summarize(root: str | Path) -> pd.DataFrame:
+    """Per task: episodes, success, key actions, trajectory and action work (successful episodes)."""
+    read_info(root)
+    episodes = load_episodes(root)
+    actions = load_key_actions(root)
+    rows = []
+    for task, eps in episodes.groupby("task", sort=True):
+        ok = eps[eps["success"]]
+        acts = actions[(actions["task"] == task) & actions["episode_success"]]
+        row = {
+            "task": task,
+            "episodes": len(eps),
+            "success_%": 100.0 * eps["success"].mean(),
+            "key_actions": int(len(acts)),
+            "key_actions/ep": float(ok["n_key_actions"].mean()) if len(ok) else float("nan"),
+            "work_mean_J": float(ok["trajectory_work"].mean()) if len(ok) else float("nan"),
+            "work_std_J": float(ok["trajectory_work"].std(ddof=0)) if len(ok) else float("nan"),
+            "E_act_mean_J": float(acts["action_work"].mean()) if len(acts) else float("nan"),
+            "E_act_std_J": float(acts["action_work"].std(ddof=0)) if len(acts) else float("nan"),
+        }
+        if "atypical" in acts.columns:
+            row["atypical"] = int(acts["atypical"].sum())
+        rows.append(row)
+    return pd.DataFrame(rows)
