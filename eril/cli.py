@@ -105,6 +105,23 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_predictor(args: argparse.Namespace) -> int:
+    from eril.predictor.run import train_predictors
+    from eril.predictor.train import PredictorConfig
+    from eril.tasks.registry import parse_task_list
+
+    config = PredictorConfig(filtered=not args.unfiltered, seed=args.seed, max_epochs=args.max_epochs)
+    tasks = parse_task_list(args.tasks) if args.tasks else None
+    train_predictors(args.dataset, args.out, tasks, config, ablation=args.ablation, shared=args.shared)
+    print((Path(args.out) / "table1.md").read_text())
+    for name in ("ablation_filtering.md", "shared_vs_per_task.md"):
+        if (Path(args.out) / name).exists():
+            print(name)
+            print((Path(args.out) / name).read_text())
+    print(f"checkpoints, curves and tables in {args.out}")
+    return 0
+
+
 def _showcase(args: argparse.Namespace) -> int:
     from eril.sim.showcase import build_showcase_sim, run_showcase
 
@@ -199,6 +216,16 @@ def build_parser() -> argparse.ArgumentParser:
     insp = sub.add_parser("inspect", help="summary table of a dataset")
     insp.add_argument("dataset")
     insp.set_defaults(func=_cmd_inspect)
+    tp = sub.add_parser("train-predictor", help="train the energy predictors (one per task) and write Table 1")
+    tp.add_argument("dataset")
+    tp.add_argument("--out", required=True)
+    tp.add_argument("--tasks", default=None, help="'all' or comma-separated names (default: all in the dataset)")
+    tp.add_argument("--unfiltered", action="store_true", help="train on all successful samples (no HDBSCAN)")
+    tp.add_argument("--ablation", action="store_true", help="also train the other variant: filtered vs unfiltered")
+    tp.add_argument("--shared", action="store_true", help="also train one shared model with a task embedding")
+    tp.add_argument("--max-epochs", type=int, default=3000)
+    tp.add_argument("--seed", type=int, default=0)
+    tp.set_defaults(func=_cmd_train_predictor)
     return parser
 
 

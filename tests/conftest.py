@@ -1,3 +1,28 @@
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory):
+    """A real push_buttons dataset: 6 episodes in shards of 2, collected by one worker."""
+    from eril.data.collect import CollectConfig, collect
+
+    out = tmp_path_factory.mktemp("ds") / "push"
+    config = CollectConfig(tasks=["push_buttons"], demos=6, out=str(out), workers=1, seed=3, shard_size=2)
+    collect(config, command="test")
+    return out, config
+
+
+@pytest.fixture(scope="session")
+def filtered_dataset(tmp_path_factory):
+    """A real, HDBSCAN-filtered push_buttons dataset of 16 episodes (for learning tests)."""
+    from eril.data.collect import CollectConfig, collect
+    from eril.data.filtering import filter_dataset
+
+    out = tmp_path_factory.mktemp("ds") / "push16"
+    collect(CollectConfig(tasks=["push_buttons"], demos=16, out=str(out), seed=5, shard_size=8), command="test")
+    filter_dataset(out, plots=False)
+    return out

@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 
 from eril.errors import ErilError, InvalidActionError, SimulationError
@@ -114,6 +115,9 @@ class DemoRunner:
         sim, task = self.sim, self.task
         gripper_open = 1.0
         for k, wp in enumerate(task.waypoints(sim)):
+            # After mj_step, body poses lag the state by one step: refresh them, so that a pose
+            # hook sees the same world however the state was reached (replays are exact).
+            mujoco.mj_kinematics(sim.model, sim.data)
             pos, quat = wp.pose()
             if wp.gripper is not None:
                 gripper_open = 1.0 if wp.gripper > 0.5 else 0.0

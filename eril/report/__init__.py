@@ -1,0 +1,1 @@
+"""Tables (Markdown, LaTeX) and plots of results."""
