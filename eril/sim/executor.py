@@ -324,19 +324,19 @@ class PandaSim:
         if linear_only:
             raise InvalidActionError(f"no straight-line path to {np.round(pos, 4).tolist()}: {why}")
         goals = self._ik_solutions(q0, pos, quat, check_collisions=not ignore_collisions)
+        if goals and not ignore_collisions:
+            plan = self._plan(q0, goals, self.checker.is_free)
+            if plan is not None:
+                return plan, "planned"
+        if not ignore_collisions:
+            # As RLBench: a collision-checked plan that fails (or finds every IK solution of the
+            # target in collision) is retried ignoring collisions.
+            goals = self._ik_solutions(q0, pos, quat, check_collisions=False)
         if not goals:
             raise InvalidActionError(
                 f"target {np.round(pos, 4).tolist()} (quat wxyz {np.round(quat, 3).tolist()}) has no IK solution "
                 f"within the Panda's joint limits: it is out of reach; straight line: {why}"
             )
-        if not ignore_collisions:
-            plan = self._plan(q0, goals, self.checker.is_free)
-            if plan is not None:
-                return plan, "planned"
-            # As RLBench: a collision-checked plan that fails is retried ignoring collisions.
-            goals = self._ik_solutions(q0, pos, quat, check_collisions=False)
-        if not goals:
-            raise InvalidActionError(f"target {np.round(pos, 4).tolist()} is unreachable")
         # Ignoring collisions, RRT-Connect connects start and goal directly: the straight
         # joint-space segment to the nearest IK solution is that plan.
         nearest = min(goals, key=lambda g: float(np.linalg.norm(g - q0)))

@@ -142,6 +142,19 @@ class Task(ABC):
             parts.append(sim.data.qpos[self.qpos_adr(joint) : self.qpos_adr(joint) + 1])
         return np.concatenate(parts) if parts else np.zeros(0)
 
+    def low_dim_names(self) -> list[str]:
+        """A name per entry of :meth:`low_dim_state` (as LeRobot's feature names).
+
+        Positions are named ``<object>.x``, ``<object>.y``, ``<object>.z``: learning code may use
+        such triples as anchor points (targets are often an object's position plus an offset).
+        Tasks that override :meth:`low_dim_state` should override this too.
+        """
+        names = []
+        for body in self.state_bodies():
+            names += [f"{body}.{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+        names += [f"{joint}.q" for joint in self.state_joints()]
+        return names
+
     def state_bodies(self) -> list[str]:
         return list(self.graspable)
 
