@@ -210,7 +210,10 @@ def _info(config: CollectConfig, command: str) -> dict:
             "control_tick_s": 0.05,
             "execution": asdict(SimConfig()),
         },
-        "tasks": {t: {"num_variations": task_class(t).num_variations} for t in config.tasks},
+        "tasks": {
+            t: {"num_variations": task_class(t).num_variations, "task_state_names": task_class(t)().low_dim_names()}
+            for t in config.tasks
+        },
         "features": {
             "observation.state": {"dtype": "float64", "shape": [schema.STATE_DIM], "names": schema.STATE_NAMES},
             "observation.task_state": {"dtype": "float64", "shape": ["task-specific"]},

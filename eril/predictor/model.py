@@ -99,7 +99,11 @@ class EnergyPredictor(nn.Module):
         """Set input/label statistics and E_min / E_max from the training split."""
         feats = featurize(state, action, k)
         self.feature_mean.copy_(feats.mean(dim=0))
-        self.feature_std.copy_(feats.std(dim=0).clamp_min(1e-6))
+        # A feature that never varies in training (a flag that is always 1 in a task) keeps unit
+        # scale: dividing by its ~0 spread would turn any deviation at fine-tuning time into an
+        # enormous input (and an enormous, meaningless energy gradient).
+        std = feats.std(dim=0)
+        self.feature_std.copy_(torch.where(std < 1e-3, torch.ones_like(std), std))
         self.label_mean.copy_(work.mean())
         self.label_std.copy_(work.std().clamp_min(1e-6))
         self.e_min.copy_(work.min())
