@@ -122,6 +122,30 @@ def _cmd_train_predictor(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_policy(args: argparse.Namespace) -> int:
+    from eril.policy.run import train_policies
+    from eril.policy.train import BCConfig
+    from eril.tasks.registry import parse_task_list
+
+    tasks = parse_task_list(args.tasks) if args.tasks else None
+    print(train_policies(args.dataset, args.out, tasks, BCConfig(seed=args.seed, max_epochs=args.max_epochs)))
+    print(f"policies in {args.out}/<task>")
+    return 0
+
+
+def _cmd_finetune(args: argparse.Namespace) -> int:
+    from eril.finetune.finetune import FinetuneConfig
+    from eril.finetune.run import finetune_policies
+    from eril.tasks.registry import parse_task_list
+
+    tasks = parse_task_list(args.tasks) if args.tasks else None
+    config = FinetuneConfig(lam=args.lam, max_epochs=args.max_epochs, seed=args.seed)
+    predictor_dir = Path(args.predictor) / ("unfiltered" if args.unfiltered_predictor else "filtered")
+    print(finetune_policies(args.dataset, args.policy, predictor_dir, args.out, tasks, config))
+    print(f"fine-tuned policies in {args.out}/<task>")
+    return 0
+
+
 def _showcase(args: argparse.Namespace) -> int:
     from eril.sim.showcase import build_showcase_sim, run_showcase
 
@@ -226,6 +250,24 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--max-epochs", type=int, default=3000)
     tp.add_argument("--seed", type=int, default=0)
     tp.set_defaults(func=_cmd_train_predictor)
+    tpol = sub.add_parser("train-policy", help="behaviour-clone the built-in keyframe policy, one per task")
+    tpol.add_argument("dataset")
+    tpol.add_argument("--out", required=True)
+    tpol.add_argument("--tasks", default=None)
+    tpol.add_argument("--max-epochs", type=int, default=1500)
+    tpol.add_argument("--seed", type=int, default=0)
+    tpol.set_defaults(func=_cmd_train_policy)
+    ft = sub.add_parser("finetune", help="energy-regularised fine-tuning: L_task + lambda * normalised predicted work")
+    ft.add_argument("dataset")
+    ft.add_argument("--policy", required=True, help="pretrained policies (train-policy output)")
+    ft.add_argument("--predictor", required=True, help="train-predictor output directory")
+    ft.add_argument("--out", required=True)
+    ft.add_argument("--lam", type=float, default=10.0, help="energy weight lambda (the paper: 10)")
+    ft.add_argument("--tasks", default=None)
+    ft.add_argument("--unfiltered-predictor", action="store_true", help="use the predictor trained without HDBSCAN")
+    ft.add_argument("--max-epochs", type=int, default=300)
+    ft.add_argument("--seed", type=int, default=0)
+    ft.set_defaults(func=_cmd_finetune)
     return parser
 
 

@@ -1,0 +1,18 @@
+"""The energy regulariser: the frozen predictor's normalised work of the policy's action."""
+
+from __future__ import annotations
+
+import torch
+
+from eril.policy.base import PolicyOutput
+from eril.predictor.model import EnergyPredictor
+
+
+def energy_loss(predictor: EnergyPredictor, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """L_energy = mean over the batch of (E_hat - E_min) / (E_max - E_min), E_hat = g(s_k, a_hat_k, k).
+
+    Gradients flow into the policy's action (position, quaternion, soft flags), never into the
+    predictor: freeze it first (:meth:`EnergyPredictor.freeze`).
+    """
+    predicted = predictor(batch["robot_state"], output.as_action(), batch["k"].to(batch["robot_state"].dtype))
+    return predictor.normalized_energy(predicted).mean()

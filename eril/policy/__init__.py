@@ -1,0 +1,1 @@
+"""Keyframe policies: the interface the energy regulariser needs, and a CPU-trainable baseline."""
