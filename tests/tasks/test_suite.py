@@ -9,6 +9,10 @@ from eril.tasks import TASK_NAMES, make_task
 from eril.tasks.demo import DemoRecord, DemoRunner
 
 IMPLEMENTED = [n for n in TASK_NAMES if importlib.util.find_spec(f"eril.tasks.{n}") is not None]
+
+
+def test_all_twelve_tasks_exist():
+    assert IMPLEMENTED == list(TASK_NAMES)
 SEEDS = (0, 1, 2)
 
 
@@ -61,6 +65,8 @@ def test_task_declares_its_spec(runner):
     runner.reset(0, 0)
     state = task.low_dim_state(runner.sim)
     assert state.ndim == 1 and state.size > 0 and np.all(np.isfinite(state))
+    names = task.low_dim_names()
+    assert len(names) == state.size and len(set(names)) == len(names)
     runner.reset(task.num_variations - 1, 1)
     assert task.low_dim_state(runner.sim).shape == state.shape
     with pytest.raises(ValueError, match="variations"):
