@@ -146,6 +146,38 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from eril.evaluate.rollout import evaluate
+    from eril.tasks.registry import parse_task_list
+
+    tasks = parse_task_list(args.tasks)
+    info = evaluate(args.policy, tasks, episodes=args.episodes, seed=args.seed, workers=args.workers, out=args.out)
+    print((Path(args.out) / "table.md").read_text())
+    agg = info["aggregated"]
+    print(
+        f"average success {agg['pc_success']:.1f} %, work {agg['avg_work_J']} J (successful episodes); "
+        f"per-episode records in {Path(args.out) / 'eval_info.json'}"
+    )
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from eril.reproduce import ReproduceConfig, reproduce
+    from eril.tasks.registry import parse_task_list
+
+    if args.quick:
+        config = ReproduceConfig.quick_config(
+            out=args.out or "runs/reproduce-quick", workers=args.workers, seed=args.seed
+        )
+    else:
+        config = ReproduceConfig(out=args.out or "runs/reproduce", workers=args.workers, seed=args.seed)
+    if args.tasks:
+        config.tasks = parse_task_list(args.tasks)
+    report = reproduce(config)
+    print((report / "README.md").read_text())
+    return 0
+
+
 def _showcase(args: argparse.Namespace) -> int:
     from eril.sim.showcase import build_showcase_sim, run_showcase
 
@@ -268,6 +300,21 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--max-epochs", type=int, default=300)
     ft.add_argument("--seed", type=int, default=0)
     ft.set_defaults(func=_cmd_finetune)
+    ev = sub.add_parser("evaluate", help="roll out policies (one per task) on fresh seeds: success and work")
+    ev.add_argument("--policy", required=True, help="directory with one policy checkpoint per task")
+    ev.add_argument("--tasks", default="all")
+    ev.add_argument("--episodes", type=int, default=25, help="episodes per task (RLBench: 25)")
+    ev.add_argument("--workers", type=int, default=1)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--out", required=True)
+    ev.set_defaults(func=_cmd_evaluate)
+    rep = sub.add_parser("reproduce", help="the whole paper from nothing: data, models, evaluation, tables")
+    rep.add_argument("--quick", action="store_true", help="small version: under 10 minutes on 2 cores")
+    rep.add_argument("--out", default=None, help="run directory (default runs/reproduce[-quick])")
+    rep.add_argument("--workers", type=int, default=2)
+    rep.add_argument("--seed", type=int, default=0)
+    rep.add_argument("--tasks", default=None, help="subset of tasks (default: all 12)")
+    rep.set_defaults(func=_cmd_reproduce)
     return parser
 
 

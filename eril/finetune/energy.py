@@ -14,5 +14,8 @@ def energy_loss(predictor: EnergyPredictor, output: PolicyOutput, batch: dict[st
     Gradients flow into the policy's action (position, quaternion, soft flags), never into the
     predictor: freeze it first (:meth:`EnergyPredictor.freeze`).
     """
-    predicted = predictor(batch["robot_state"], output.as_action(), batch["k"].to(batch["robot_state"].dtype))
+    extra = output.features if predictor.config.get("extra_dim") else None  # internal-features ablation
+    predicted = predictor(
+        batch["robot_state"], output.as_action(), batch["k"].to(batch["robot_state"].dtype), extra=extra
+    )
     return predictor.normalized_energy(predicted).mean()

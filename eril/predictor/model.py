@@ -72,15 +72,18 @@ class EnergyPredictor(nn.Module):
     min and max training label, J) for the normalised energy loss of fine-tuning.
     """
 
-    def __init__(self, hidden: int = 256, layers: int = 3, num_tasks: int = 0, task_embedding_dim: int = 8):
+    def __init__(
+        self, hidden: int = 256, layers: int = 3, num_tasks: int = 0, task_embedding_dim: int = 8, extra_dim: int = 0
+    ):
         super().__init__()
         self.config = {
             "hidden": hidden,
             "layers": layers,
             "num_tasks": num_tasks,
             "task_embedding_dim": task_embedding_dim,
+            "extra_dim": extra_dim,  # > 0: inputs extended with a policy's internal features
         }
-        in_dim = FEATURE_DIM + (task_embedding_dim if num_tasks else 0)
+        in_dim = FEATURE_DIM + (task_embedding_dim if num_tasks else 0) + extra_dim
         self.task_embedding = nn.Embedding(num_tasks, task_embedding_dim) if num_tasks else None
         blocks: list[nn.Module] = []
         for i in range(layers):
@@ -91,12 +94,25 @@ class EnergyPredictor(nn.Module):
         self.register_buffer("feature_std", torch.ones(FEATURE_DIM))
         self.register_buffer("label_mean", torch.zeros(()))
         self.register_buffer("label_std", torch.ones(()))
+        self.register_buffer("extra_mean", torch.zeros(extra_dim))
+        self.register_buffer("extra_std", torch.ones(extra_dim))
         self.register_buffer("e_min", torch.zeros(()))
         self.register_buffer("e_max", torch.ones(()))
 
     @torch.no_grad()
-    def fit_normalization(self, state: torch.Tensor, action: torch.Tensor, k: torch.Tensor, work: torch.Tensor) -> None:
+    def fit_normalization(
+        self,
+        state: torch.Tensor,
+        action: torch.Tensor,
+        k: torch.Tensor,
+        work: torch.Tensor,
+        extra: torch.Tensor | None = None,
+    ) -> None:
         """Set input/label statistics and E_min / E_max from the training split."""
+        if extra is not None and self.config["extra_dim"]:
+            std = extra.std(dim=0)
+            self.extra_mean.copy_(extra.mean(dim=0))
+            self.extra_std.copy_(torch.where(std < 1e-3, torch.ones_like(std), std))
         feats = featurize(state, action, k)
         self.feature_mean.copy_(feats.mean(dim=0))
         # A feature that never varies in training (a flag that is always 1 in a task) keeps unit
@@ -110,14 +126,23 @@ class EnergyPredictor(nn.Module):
         self.e_max.copy_(work.max())
 
     def forward(
-        self, state: torch.Tensor, action: torch.Tensor, k: torch.Tensor, task_id: torch.Tensor | None = None
+        self,
+        state: torch.Tensor,
+        action: torch.Tensor,
+        k: torch.Tensor,
+        task_id: torch.Tensor | None = None,
+        extra: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Predicted work [J], shape (...)."""
+        """Predicted work [J], shape (...). ``extra``: policy features, if the predictor takes them."""
         x = (featurize(state, action, k) - self.feature_mean) / self.feature_std
         if self.task_embedding is not None:
             if task_id is None:
                 raise ValueError("this predictor is shared across tasks: pass task_id")
             x = torch.cat([x, self.task_embedding(task_id)], dim=-1)
+        if self.config["extra_dim"]:
+            if extra is None:
+                raise ValueError("this predictor takes a policy's internal features: pass extra")
+            x = torch.cat([x, (extra - self.extra_mean) / self.extra_std], dim=-1)
         return self.net(x).squeeze(-1) * self.label_std + self.label_mean
 
     def normalized_energy(self, predicted_work: torch.Tensor) -> torch.Tensor:

@@ -91,13 +91,17 @@ def tensors(rows: pd.DataFrame, task_index: dict[str, int] | None = None) -> tup
     k = torch.tensor(rows["k"].to_numpy(), dtype=torch.float32)
     work = torch.tensor(rows["action_work"].to_numpy(), dtype=torch.float32)
     ids = [task_index[t] for t in rows["task"]] if task_index else [0] * len(rows)
-    return state, action, k, work, torch.tensor(ids, dtype=torch.long)
+    out = (state, action, k, work, torch.tensor(ids, dtype=torch.long))
+    if "policy.features" in rows.columns:  # the internal-features ablation
+        out = out + (torch.tensor(np.stack(rows["policy.features"].to_numpy()), dtype=torch.float32),)
+    return out
 
 
 def predict(model: EnergyPredictor, data: tuple[torch.Tensor, ...]) -> torch.Tensor:
-    state, action, k, _work, task_id = data
+    state, action, k, _work, task_id = data[:5]
+    extra = data[5] if len(data) > 5 else None
     with torch.no_grad():
-        return model(state, action, k, task_id if model.task_embedding is not None else None)
+        return model(state, action, k, task_id if model.task_embedding is not None else None, extra)
 
 
 def mae(model: EnergyPredictor, data: tuple[torch.Tensor, ...]) -> float:
@@ -144,8 +148,11 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
     frames = {name: pd.concat(p) for name, p in parts.items()}
     train, val = tensors(frames["train"], task_index), tensors(frames["val"], task_index)
 
-    model = EnergyPredictor(hidden=config.hidden, layers=config.layers, num_tasks=len(tasks) if shared else 0)
-    model.fit_normalization(*train[:4])
+    extra_dim = train[5].shape[1] if len(train) > 5 else 0
+    model = EnergyPredictor(
+        hidden=config.hidden, layers=config.layers, num_tasks=len(tasks) if shared else 0, extra_dim=extra_dim
+    )
+    model.fit_normalization(*train[:4], extra=train[5] if extra_dim else None)
     optimizer = schedulefree.RAdamScheduleFree(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     loss_fn = nn.HuberLoss(delta=config.huber_delta)
     generator = torch.Generator().manual_seed(config.seed)
@@ -160,7 +167,8 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
         for start in range(0, n, config.batch_size):
             idx = order[start : start + config.batch_size]
             task_id = train[4][idx] if shared else None
-            loss = loss_fn(model(train[0][idx], train[1][idx], train[2][idx], task_id), train[3][idx])
+            extra = train[5][idx] if extra_dim else None
+            loss = loss_fn(model(train[0][idx], train[1][idx], train[2][idx], task_id, extra), train[3][idx])
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
