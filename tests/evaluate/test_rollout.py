@@ -1,0 +1,193 @@
+"""Evaluation rollouts on push_buttons with a real behaviour-cloned policy checkpoint."""
+
+import json
+
+import numpy as np
+import pytest
+
+from eril.data.collect import episode_seed
+from eril.errors import ErilError
+from eril.evaluate import EpisodeResult, EvaluationError, eval_seed, evaluate, run_episode, summarize
+from eril.evaluate.rollout import REPEAT_STRIDE, eval_variation, unit_path
+from eril.policy.checkpoint import PolicyCheckpointError
+from eril.tasks import TASK_NAMES
+from eril.tasks.env import TaskEnv
+
+TASK = "push_buttons"
+
+
+@pytest.fixture(scope="module")
+def policy_dir(tmp_path_factory):
+    """policy_dir/push_buttons/: a state-MLP policy behaviour-cloned on 12 real demos."""
+    from eril.data.collect import CollectConfig, collect
+    from eril.data.dataset import load_key_actions
+    from eril.policy.checkpoint import save_policy
+    from eril.policy.train import BCConfig, train_policy
+    from eril.tasks.registry import make_task
+
+    root = tmp_path_factory.mktemp("eval")
+    collect(CollectConfig(tasks=[TASK], demos=12, out=str(root / "ds"), shard_size=6), command="test")
+    names = make_task(TASK).low_dim_names()
+    anchors = [
+        [i, i + 1, i + 2] for i in range(len(names) - 2) if [n[-2:] for n in names[i : i + 3]] == [".x", ".y", ".z"]
+    ]
+    policy, _ = train_policy(
+        load_key_actions(root / "ds"), num_variations=50, config=BCConfig(max_epochs=300), anchors=anchors
+    )
+    save_policy(policy, root / "policies" / TASK)
+    return root / "policies"
+
+
+@pytest.fixture(scope="module")
+def evaluated(policy_dir, tmp_path_factory):
+    """One resumable evaluation of 6 episodes in units of 2, and where it was written."""
+    out = tmp_path_factory.mktemp("eval_out")
+    info = evaluate(policy_dir, [TASK], episodes=6, seed=0, out=out, unit_size=2)
+    return info, out
+
+
+def without_wall_time(info: dict) -> list[dict]:
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in info["per_episode"]]
+
+
+def result(task: str, success: bool, work: float, invalid: str | None = None) -> EpisodeResult:
+    return EpisodeResult(task, 0, 0, 0, success, work, 3, 100, invalid, 0.1, [work / 3] * 3)
+
+
+class ScriptedPolicy:
+    """Replays the task's demo waypoints: a perfect policy, to check what an episode records."""
+
+    def __init__(self, env: TaskEnv):
+        self.env, self.actions = env, []
+
+    def reset(self) -> None:
+        self.actions = []
+
+    def select_action(self, observation, variation, k):
+        if k == 0:
+            self.actions = [np.concatenate([*wp.pose(), [0.0, 1.0]]) for wp in self.env.task.waypoints(self.env.sim)]
+        return self.actions[k]
+
+
+# ------------------------------------------------------------------ seeds
+def test_eval_seeds_differ_from_training_seeds():
+    for task in TASK_NAMES:
+        train = {episode_seed(s, task, e) for s in range(3) for e in range(200)}
+        evals = {eval_seed(s, task, e) for s in range(3) for e in range(200)}
+        assert len(evals) == 600 and not train & evals
+    repeated = {eval_seed(REPEAT_STRIDE, TASK, e) for e in range(200)}
+    assert not repeated & {eval_seed(0, TASK, e) for e in range(200)}
+
+
+def test_variations_are_drawn_at_random_and_in_range():
+    variations = [eval_variation(TASK, eval_seed(0, TASK, e)) for e in range(200)]
+    assert min(variations) >= 0 and max(variations) < 50
+    assert len(set(variations)) > 30
+    assert variations != [e % 50 for e in range(200)]  # not the training demos' round robin
+
+
+# ------------------------------------------------------------------ summaries
+def test_work_is_averaged_over_successful_episodes_only():
+    results = [
+        result("a", True, 100.0),
+        result("a", True, 120.0),
+        result("a", False, 5000.0),  # a long failed episode must not count
+        result("a", False, 900.0, invalid="InvalidActionError: out of reach"),
+        result("b", True, 50.0),
+        result("c", False, 300.0),
+    ]
+    summary = summarize(results)
+    a = summary["per_task"]["a"]
+    assert a["pc_success"] == 50.0 and a["n_episodes"] == 4 and a["n_success"] == 2
+    assert a["avg_work_J"] == pytest.approx(110.0) and a["std_work_J"] == pytest.approx(10.0)
+    assert a["invalid_actions"] == 1 and a["avg_key_actions"] == 3.0
+    assert summary["per_task"]["c"]["avg_work_J"] is None
+    agg = summary["aggregated"]
+    assert agg["pc_success"] == pytest.approx((50.0 + 100.0 + 0.0) / 3)
+    assert agg["avg_work_J"] == pytest.approx((110.0 + 50.0) / 2)  # task c has no success: skipped
+    assert agg["tasks_without_success"] == ["c"]
+    assert agg["n_episodes"] == 6 and agg["n_success"] == 3
+
+
+# ------------------------------------------------------------------ rollouts
+def test_an_episode_records_success_and_work():
+    env = TaskEnv(TASK)
+    try:
+        r = run_episode(env, ScriptedPolicy(env), TASK, episode=3, seed=0)
+    finally:
+        env.close()
+    assert r.success and r.invalid_action is None
+    assert r.seed == eval_seed(0, TASK, 3) and r.variation == eval_variation(TASK, r.seed)
+    assert r.n_key_actions == len(r.work_per_key_action) == 2 * (r.variation % 3 + 1)  # above + press, per button
+    assert all(w > 0 for w in r.work_per_key_action)
+    assert r.work_J == pytest.approx(sum(r.work_per_key_action)) and r.n_steps > 0
+
+
+def test_evaluate_writes_eval_info_and_table(evaluated):
+    info, out = evaluated
+    assert json.loads((out / "eval_info.json").read_text()) == info
+    records = info["per_episode"]
+    assert [r["episode"] for r in records] == list(range(6))
+    for r in records:
+        assert r["work_J"] == pytest.approx(sum(r["work_per_key_action"]))
+        assert r["n_key_actions"] <= 25 and (r["success"] or r["invalid_action"] or r["n_key_actions"] == 25)
+    task = info["per_task"][TASK]
+    successes = [r["work_J"] for r in records if r["success"]]
+    assert task["n_success"] == len(successes) and task["pc_success"] == pytest.approx(100 * len(successes) / 6)
+    assert task["avg_work_J"] == (pytest.approx(np.mean(successes)) if successes else None)
+    assert info["config"]["episodes"] == 6 and info["config"]["eril_version"]
+    assert TASK in (out / "table.md").read_text()
+
+
+def test_evaluate_is_reproducible_with_two_workers(policy_dir, evaluated):
+    info, _ = evaluated
+    again = evaluate(policy_dir, [TASK], episodes=6, seed=0, workers=2, unit_size=3)
+    assert without_wall_time(again) == without_wall_time(info)
+    assert again["per_task"] == info["per_task"]
+
+
+def test_resume_skips_finished_units(policy_dir, evaluated, tmp_path):
+    info, out = evaluated
+    copy = tmp_path / "out"
+    for unit in (0, 2, 4):
+        src = unit_path(out, TASK, unit, unit + 2)
+        dst = unit_path(copy, TASK, unit, unit + 2)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_text(src.read_text())
+    unit_path(copy, TASK, 2, 4).unlink()  # as if interrupted while running episodes 2-3
+    kept = unit_path(copy, TASK, 4, 6)
+    data = json.loads(kept.read_text())
+    data["episodes"][0]["work_J"] = 12345.0  # a finished unit is read back, not rerun
+    kept.write_text(json.dumps(data))
+
+    resumed = evaluate(policy_dir, [TASK], episodes=6, seed=0, out=copy, unit_size=2)
+    assert unit_path(copy, TASK, 2, 4).exists()
+    assert resumed["per_episode"][4]["work_J"] == 12345.0
+    resumed["per_episode"][4]["work_J"] = info["per_episode"][4]["work_J"]
+    assert without_wall_time(resumed) == without_wall_time(info)
+
+    with pytest.raises(EvaluationError, match="another evaluation"):  # other seeds, same --out
+        evaluate(policy_dir, [TASK], episodes=6, seed=1, out=copy, unit_size=2)
+
+
+def test_repeats_use_fresh_episodes(policy_dir, evaluated):
+    info, _ = evaluated
+    repeat = evaluate(policy_dir, [TASK], episodes=2, seed=0, repeat=1)
+    assert [r["seed"] for r in repeat["per_episode"]] == [eval_seed(REPEAT_STRIDE, TASK, e) for e in range(2)]
+    assert not {r["seed"] for r in repeat["per_episode"]} & {r["seed"] for r in info["per_episode"]}
+
+
+# ------------------------------------------------------------------ errors
+def test_bad_tasks_and_checkpoints_give_clear_errors(policy_dir, tmp_path):
+    with pytest.raises(ErilError, match="valid tasks"):
+        evaluate(policy_dir, ["push_button"], episodes=1)
+    with pytest.raises(EvaluationError, match="no policy checkpoint for \\['close_jar'\\]"):
+        evaluate(policy_dir, [TASK, "close_jar"], episodes=1)
+    broken = tmp_path / TASK
+    broken.mkdir()
+    (broken / "model.safetensors").write_bytes((policy_dir / TASK / "model.safetensors").read_bytes())
+    (broken / "config.json").write_text(json.dumps({"format_version": "eril-policy/0"}))
+    with pytest.raises(PolicyCheckpointError, match="policy format"):
+        evaluate(tmp_path, [TASK], episodes=1)
+    with pytest.raises(EvaluationError, match="at least 1"):
+        evaluate(policy_dir, [TASK], episodes=0)
