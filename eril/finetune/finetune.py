@@ -16,6 +16,7 @@ import pandas as pd
 import torch
 from pytorch_optimizer import Lamb
 
+from eril.early_stopping import EarlyStopping
 from eril.finetune.energy import energy_loss
 from eril.policy.base import KeyframePolicy
 from eril.policy.data import index_batch, policy_batch
@@ -81,7 +82,7 @@ def finetune_policy(
         return float(total), float(task), float(energy)
 
     history: dict[str, list[float]] = {"val_total": [], "val_task": [], "val_energy": [], "train_total": []}
-    best, best_epoch, best_state = validate()[0], -1, copy.deepcopy(policy.state_dict())
+    stopper = EarlyStopping(policy, config.patience, min_delta=1e-7, initial=validate()[0])
     start_val = validate()
     for epoch in range(config.max_epochs):
         policy.train()
@@ -100,17 +101,14 @@ def finetune_policy(
         history["val_total"].append(v_total)
         history["val_task"].append(v_task)
         history["val_energy"].append(v_energy)
-        if v_total < best - 1e-7:
-            best, best_epoch, best_state = v_total, epoch, copy.deepcopy(policy.state_dict())
-        elif epoch - best_epoch >= config.patience:
+        if stopper.step(v_total, epoch):
             break
-    policy.load_state_dict(best_state)
-    policy.eval()
+    stopper.restore()
     end_val = validate()
     record = {
         "config": asdict(config),
         "history": history,
-        "best_epoch": best_epoch,
+        "best_epoch": stopper.best_epoch,
         "val_before": dict(zip(("total", "task", "energy"), start_val, strict=True)),
         "val_after": dict(zip(("total", "task", "energy"), end_val, strict=True)),
     }

@@ -6,13 +6,13 @@ Adam with weight decay on L_task, minibatches of 256, early stopping on validati
 
 from __future__ import annotations
 
-import copy
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import pandas as pd
 import torch
 
+from eril.early_stopping import EarlyStopping
 from eril.errors import ErilError
 from eril.policy.data import index_batch, policy_batch
 from eril.policy.state_mlp import StateMLPPolicy
@@ -81,7 +81,7 @@ def train_policy(
     generator = torch.Generator().manual_seed(config.seed)
     n = train["action"].shape[0]
     history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
-    best, best_epoch, best_state = float("inf"), -1, None
+    stopper = EarlyStopping(policy, config.patience)
     for epoch in range(config.max_epochs):
         policy.train()
         order = torch.randperm(n, generator=generator)
@@ -96,18 +96,15 @@ def train_policy(
         val_loss, _ = evaluate_loss(policy, val)
         history["train_loss"].append(total / n)
         history["val_loss"].append(val_loss)
-        if val_loss < best - 1e-6:
-            best, best_epoch, best_state = val_loss, epoch, copy.deepcopy(policy.state_dict())
-        elif epoch - best_epoch >= config.patience:
+        if stopper.step(val_loss, epoch):
             break
-    policy.load_state_dict(best_state)
-    policy.eval()
+    stopper.restore()
     _, val_parts = evaluate_loss(policy, val)
     record = {
         "config": asdict(config),
         "history": history,
-        "best_epoch": best_epoch,
-        "val_loss": best,
+        "best_epoch": stopper.best_epoch,
+        "val_loss": stopper.best,
         "val_parts": val_parts,
         "train_episodes": train_ids.tolist(),
         "val_episodes": val_ids.tolist(),

@@ -9,7 +9,6 @@ before evaluating or saving, or the wrong weights are measured and kept.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -18,6 +17,7 @@ import schedulefree
 import torch
 from torch import nn
 
+from eril.early_stopping import EarlyStopping
 from eril.errors import ErilError
 from eril.predictor.model import EnergyPredictor
 
@@ -158,7 +158,7 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
     generator = torch.Generator().manual_seed(config.seed)
     n = train[0].shape[0]
     history: dict[str, list[float]] = {"train_loss": [], "val_mae": []}
-    best, best_epoch, best_state = float("inf"), -1, None
+    stopper = EarlyStopping(model, config.patience)
     for epoch in range(config.max_epochs):
         model.train()
         optimizer.train()
@@ -178,12 +178,9 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
         val_mae = mae(model, val)
         history["train_loss"].append(epoch_loss / n)
         history["val_mae"].append(val_mae)
-        if val_mae < best - 1e-6:
-            best, best_epoch, best_state = val_mae, epoch, copy.deepcopy(model.state_dict())
-        elif epoch - best_epoch >= config.patience:
+        if stopper.step(val_mae, epoch):
             break
-    model.load_state_dict(best_state)
-    model.eval()
+    stopper.restore()
     metrics = {}
     for task in tasks:
         pick = {name: tensors(f[f["task"] == task], task_index) for name, f in frames.items()}
@@ -199,9 +196,9 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
             "n_val": int(len(pick["val"][3])),
             "n_test": int(len(pick["test"][3])),
             "epochs": len(history["val_mae"]),
-            "best_epoch": best_epoch,
+            "best_epoch": stopper.best_epoch,
         }
-    return TrainResult(model, history, best_epoch, metrics)
+    return TrainResult(model, history, stopper.best_epoch, metrics)
 
 
 def config_dict(config: PredictorConfig) -> dict:
