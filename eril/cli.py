@@ -151,7 +151,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from eril.tasks.registry import parse_task_list
 
     tasks = parse_task_list(args.tasks)
-    info = evaluate(args.policy, tasks, episodes=args.episodes, seed=args.seed, workers=args.workers, out=args.out)
+    info = evaluate(
+        args.policy,
+        tasks,
+        episodes=args.episodes,
+        seed=args.seed,
+        workers=args.workers,
+        out=args.out,
+        videos=args.videos,
+    )
     print((Path(args.out) / "table.md").read_text())
     agg = info["aggregated"]
     print(
@@ -307,6 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--workers", type=int, default=1)
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--out", required=True)
+    ev.add_argument("--videos", type=int, default=0, help="record the first N episodes per task as MP4 (out/videos)")
     ev.set_defaults(func=_cmd_evaluate)
     rep = sub.add_parser("reproduce", help="the whole paper from nothing: data, models, evaluation, tables")
     rep.add_argument("--quick", action="store_true", help="small version: under 10 minutes on 2 cores")

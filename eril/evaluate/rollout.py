@@ -71,8 +71,15 @@ class EpisodeResult:
     work_per_key_action: list[float] = field(default_factory=list)  # [J]
 
 
-def run_episode(env: TaskEnv, policy: KeyframePolicy, task: str, episode: int, seed: int) -> EpisodeResult:
-    """Roll out ``policy`` for evaluation episode ``episode`` of ``task`` (collection seed ``seed``)."""
+def run_episode(
+    env: TaskEnv, policy: KeyframePolicy, task: str, episode: int, seed: int, video: Path | None = None
+) -> EpisodeResult:
+    """Roll out ``policy`` for evaluation episode ``episode`` of ``task`` (collection seed ``seed``).
+
+    ``video``: write an MP4 of the episode there (front camera, one frame per control tick).
+    """
+    if video is not None:
+        return _with_video(env, video, lambda: run_episode(env, policy, task, episode, seed))
     start = time.perf_counter()
     scene_seed = eval_seed(seed, task, episode)
     variation = eval_variation(task, scene_seed)
@@ -102,6 +109,24 @@ def run_episode(env: TaskEnv, policy: KeyframePolicy, task: str, episode: int, s
         wall_s=time.perf_counter() - start,
         work_per_key_action=works,
     )
+
+
+def _with_video(env: TaskEnv, path: Path, rollout):
+    import imageio.v2 as imageio
+
+    from eril.sim.cameras import CameraRig
+
+    frames: list = []
+    with CameraRig(env.sim.model, size=256) as rig:
+        env.sim.on_tick = lambda: frames.append(rig.render(env.sim.data, "front").rgb)
+        try:
+            result = rollout()
+        finally:
+            env.sim.on_tick = None
+        frames.append(rig.render(env.sim.data, "front").rgb)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(path, frames, fps=20, macro_block_size=1)
+    return result
 
 
 # ------------------------------------------------------------------ summaries
@@ -188,9 +213,14 @@ def _worker_init() -> None:
     torch.set_num_threads(1)  # one rollout per process; threads would only contend
 
 
-def run_unit(job: tuple[str, str, str, int, int, int]) -> tuple[str, int, int, list[dict]]:
-    """Roll out episodes [start, end) of one task; returns (task, start, end, records)."""
-    policy_dir, digest, task, start, end, seed = job
+def run_unit(job: tuple) -> tuple[str, int, int, list[dict]]:
+    """Roll out episodes [start, end) of one task; returns (task, start, end, records).
+
+    ``job`` = (policy_dir, digest, task, start, end, seed[, video_dir, videos]): the first
+    ``videos`` episodes of the task are recorded into ``video_dir/<task>/``.
+    """
+    policy_dir, digest, task, start, end, seed = job[:6]
+    video_dir, videos = (job[6], job[7]) if len(job) > 6 else (None, 0)
     directory = Path(policy_dir) / task
     policy = _POLICIES.get((directory, digest))
     if policy is None:
@@ -198,7 +228,10 @@ def run_unit(job: tuple[str, str, str, int, int, int]) -> tuple[str, int, int, l
     env = _ENVS.get(task)
     if env is None:
         env = _ENVS[task] = TaskEnv(task)
-    records = [asdict(run_episode(env, policy, task, ep, seed)) for ep in range(start, end)]
+    records = []
+    for ep in range(start, end):
+        video = Path(video_dir) / task / f"episode_{ep:04d}.mp4" if video_dir and ep < videos else None
+        records.append(asdict(run_episode(env, policy, task, ep, seed, video)))
     return task, start, end, records
 
 
@@ -221,6 +254,7 @@ def evaluate(
     out: str | Path | None = None,
     repeat: int = 0,
     unit_size: int = UNIT_SIZE,
+    videos: int = 0,
 ) -> dict:
     """Evaluate ``policy_dir/<task>/`` on ``episodes`` held-out episodes of each task; LeRobot's eval_info."""
     if episodes < 1:
@@ -248,7 +282,10 @@ def evaluate(
         if path is not None and path.exists():
             records[(task, a)] = _load_unit(path, settings[task])
         else:
-            pending.append((str(policy_dir), settings[task]["checkpoint_sha256"], task, a, b, run_seed))
+            video_dir = str(root / "videos") if root is not None and videos > 0 else None
+            pending.append(
+                (str(policy_dir), settings[task]["checkpoint_sha256"], task, a, b, run_seed, video_dir, videos)
+            )
     total = sum(b - a for _, a, b in units)
     done = total - sum(job[4] - job[3] for job in pending)
 

@@ -191,3 +191,30 @@ def test_bad_tasks_and_checkpoints_give_clear_errors(policy_dir, tmp_path):
         evaluate(tmp_path, [TASK], episodes=1)
     with pytest.raises(EvaluationError, match="at least 1"):
         evaluate(policy_dir, [TASK], episodes=0)
+
+
+def test_cli_evaluates_and_records_videos(policy_dir, tmp_path, capsys):
+    from eril.cli import main
+
+    out = tmp_path / "cli"
+    assert (
+        main(
+            [
+                "evaluate",
+                "--policy",
+                str(policy_dir),
+                "--tasks",
+                "push_buttons",
+                "--episodes",
+                "2",
+                "--videos",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert "average success" in capsys.readouterr().out
+    videos = sorted((out / "videos" / "push_buttons").glob("*.mp4"))
+    assert [v.name for v in videos] == ["episode_0000.mp4"] and videos[0].stat().st_size > 5000
