@@ -36,6 +36,9 @@ class FinetuneConfig:
     val_fraction: float = 0.15
     seed: int = 0
     threads: int = 1
+    # Imitation loss weight of rotation during fine-tuning: a 5 deg error costs as much as the
+    # whole energy range would at lambda = 1 (see StateMLPPolicy). None keeps the policy's own.
+    rotation_scale_deg: float | None = 5.0
 
 
 def _losses(policy, predictor, batch, lam):
@@ -54,6 +57,8 @@ def finetune_policy(
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     policy = copy.deepcopy(policy)
+    if config.rotation_scale_deg is not None and isinstance(getattr(policy, "config", None), dict):
+        policy.config["rotation_scale_deg"] = config.rotation_scale_deg
     if predictor is not None:
         predictor = copy.deepcopy(predictor).freeze()
     rows = rows[rows["episode_success"]]

@@ -11,12 +11,20 @@ target, the current TCP, and every object position in the task state (named ``<o
 the dataset's metadata). Demo targets are mostly "above / at / in front of object i", so this
 generalises to new object placements where a plain regression memorises the training scenes.
 
-L_task = ||dp||^2 / (3 s^2) + (1 - <q, q*>^2) + BCE(gripper) + BCE(collision), with the
-position scale s = 1 cm: a 1 cm error costs as much as a 35 deg rotation error or a coin-flip
-flag. The quaternion term is sign-invariant (q and -q are the same orientation).
+L_task = ||dp||^2 / (3 s^2) + w_rot (1 - <q, q*>^2) + BCE(gripper) + BCE(collision), with the
+position scale s = 1 cm; the quaternion term is sign-invariant (q and -q are the same
+orientation). w_rot = 1 by default (a 35 deg error costs as much as 1 cm); with
+``rotation_scale_deg`` = r it is 1 / sin^2(r / 2), so that an r-degree error costs 1 (RVT-2's
+rotation bins are 5 deg). Behaviour cloning uses w_rot = 1: a heavier rotation term did not make
+the yaw generalise (val error stays ~13 deg, it depends on object poses the MLP only sees through
+quaternions) and tripled the position error. Fine-tuning uses r = 5 deg (FinetuneConfig): with
+w_rot = 1 the energy term rotated targets by tens of degrees at almost no imitation cost,
+skipping the very turn a task needs.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
@@ -35,6 +43,7 @@ class StateMLPPolicy(KeyframePolicy):
         hidden: int = 256,
         layers: int = 3,
         position_scale: float = 0.01,
+        rotation_scale_deg: float | None = None,
         max_key_actions: int = MAX_KEY_ACTIONS,
         anchors: list[list[int]] | None = None,
     ):
@@ -46,6 +55,7 @@ class StateMLPPolicy(KeyframePolicy):
             "hidden": hidden,
             "layers": layers,
             "position_scale": position_scale,
+            "rotation_scale_deg": rotation_scale_deg,
             "max_key_actions": max_key_actions,
             "anchors": anchors,
         }
@@ -98,7 +108,9 @@ class StateMLPPolicy(KeyframePolicy):
         scale = self.config["position_scale"]
         position = ((output.position - target[:, 0:3]) ** 2).sum(dim=-1).mean() / (3 * scale**2)
         target_quat = target[:, 3:7] / target[:, 3:7].norm(dim=-1, keepdim=True)
-        rotation = (1.0 - (output.quaternion * target_quat).sum(dim=-1) ** 2).mean()
+        scale_deg = self.config.get("rotation_scale_deg")
+        weight = 1.0 / math.sin(math.radians(scale_deg) / 2) ** 2 if scale_deg else 1.0
+        rotation = weight * (1.0 - (output.quaternion * target_quat).sum(dim=-1) ** 2).mean()
         gripper = F.binary_cross_entropy_with_logits(output.gripper_logit, target[:, 7])
         collision = F.binary_cross_entropy_with_logits(output.collision_logit, target[:, 8])
         loss = position + rotation + gripper + collision
