@@ -172,14 +172,15 @@ def write_report(config, root: Path, variants: dict, timings: dict) -> Path:
     )
 
     # Lambda sensitivity
-    lam_rows, points = [], [(0.0, avg_b_succ, avg_b_work)]
-    lam_rows.append(["0 (baseline)", avg_b_succ, avg_b_work, 0.0])
+    lam_rows, points = [], [("baseline", avg_b_succ, avg_b_work)]
+    lam_rows.append(["baseline (not fine-tuned)", avg_b_succ, avg_b_work, 0.0])
     for lam in config.lambdas:
         s = variant_summary(root, f"lambda_{lam:g}", tasks)
         succ = _mean([_mean(s["per_task"][t]["success"]) for t in tasks])
         work = _mean([_mean(s["per_task"][t]["work"]) for t in both if s["per_task"][t]["work"]])
-        lam_rows.append([f"{lam:g}", succ, work, (1 - work / avg_b_work) * 100])
-        points.append((lam, succ, work))
+        label = f"{lam:g}" if lam else "0 (fine-tuned, no energy term)"
+        lam_rows.append([label, succ, work, (1 - work / avg_b_work) * 100])
+        points.append((f"lambda={lam:g}", succ, work))
     sections.append(
         _write(
             report,
@@ -249,7 +250,7 @@ def write_report(config, root: Path, variants: dict, timings: dict) -> Path:
     return report
 
 
-def _plot_lambda(path: Path, points: list[tuple[float, float, float]]) -> None:
+def _plot_lambda(path: Path, points: list[tuple[str, float, float]]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -259,8 +260,8 @@ def _plot_lambda(path: Path, points: list[tuple[float, float, float]]) -> None:
     works = [p[2] for p in points]
     succ = [p[1] for p in points]
     ax.plot(works, succ, "-o", color="tab:blue")
-    for lam, s, w in points:
-        ax.annotate(f"lambda={lam:g}", (w, s), textcoords="offset points", xytext=(5, 5), fontsize=8)
+    for label, s, w in points:
+        ax.annotate(label, (w, s), textcoords="offset points", xytext=(5, 5), fontsize=8)
     ax.set_xlabel("Work [J] (successful episodes, average over tasks)")
     ax.set_ylabel("Success [%]")
     ax.set_title("Energy weight: success vs work")
