@@ -155,9 +155,19 @@ def write_report(config, root: Path, variants: dict, timings: dict) -> Path:
         groups["Four simple tasks"] = order[:4]
     rows = []
     for name, group in groups.items():
-        fw = [_mean(ours["per_task"][t]["work"]) for t in group if ours["per_task"][t]["work"]]
-        uw = [_mean(unf["per_task"][t]["work"]) for t in group if unf["per_task"][t]["work"]]
-        rows.append([name, _mean([mae_f[t] for t in group]), _mean([mae_u[t] for t in group]), _mean(fw), _mean(uw)])
+        # Work compares like with like: only tasks where both fine-tuned variants succeeded.
+        common = [t for t in group if ours["per_task"][t]["work"] and unf["per_task"][t]["work"]]
+        fw = [_mean(ours["per_task"][t]["work"]) for t in common]
+        uw = [_mean(unf["per_task"][t]["work"]) for t in common]
+        rows.append(
+            [
+                f"{name} ({len(common)} with work)",
+                _mean([mae_f[t] for t in group]),
+                _mean([mae_u[t] for t in group]),
+                _mean(fw),
+                _mean(uw),
+            ]
+        )
     sections.append(
         _write(
             report,
