@@ -269,7 +269,7 @@ def _plot_lambda(path: Path, points: list[tuple[str, float, float]]) -> None:
     fig, ax = plt.subplots(figsize=(5, 4), dpi=110)
     works = [p[2] for p in points]
     succ = [p[1] for p in points]
-    ax.plot(works, succ, "-o", color="tab:blue")
+    ax.scatter(works, succ, color="tab:blue")  # points, not a curve: lambdas are not ordered in work
     for label, s, w in points:
         ax.annotate(label, (w, s), textcoords="offset points", xytext=(5, 5), fontsize=8)
     ax.set_xlabel("Work [J] (successful episodes, average over tasks)")
