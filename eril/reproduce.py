@@ -40,7 +40,9 @@ class ReproduceConfig:
     demos: int = 100  # per task, as the paper
     eval_episodes: int = 25  # per task, RLBench's protocol
     repeats: int = 3  # evaluation repeats of the main comparison (mean +- std)
-    lambdas: list[float] = field(default_factory=lambda: [5.0, 7.0, 10.0, 20.0, 50.0])
+    # 0 = fine-tuning without the energy term: the control that separates the energy term's
+    # effect from that of fine-tuning itself.
+    lambdas: list[float] = field(default_factory=lambda: [0.0, 5.0, 7.0, 10.0, 50.0, 200.0])
     main_lambda: float = 10.0
     workers: int = 2
     seed: int = 0
@@ -57,7 +59,7 @@ class ReproduceConfig:
             demos=20,
             eval_episodes=5,
             repeats=1,
-            lambdas=[5.0, 10.0],
+            lambdas=[0.0, 5.0, 10.0],
             workers=workers,
             seed=seed,
             predictor=PredictorConfig(max_epochs=600, patience=150),
