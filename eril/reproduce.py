@@ -17,18 +17,18 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
-
 from eril.data.collect import CollectConfig, collect
 from eril.data.dataset import load_key_actions
 from eril.data.filtering import filter_dataset
 from eril.data.schema import read_info
-from eril.finetune.finetune import FinetuneConfig, finetune_policy
-from eril.policy.checkpoint import load_policy, save_policy
+from eril.finetune.finetune import FinetuneConfig
+from eril.finetune.run import finetune_task
+from eril.policy.checkpoint import load_policy
 from eril.policy.data import policy_batch
-from eril.policy.train import BCConfig, anchor_triples, train_policy
-from eril.predictor.checkpoint import load_predictor, save_predictor
-from eril.predictor.train import PredictorConfig, task_rows, train_predictor
+from eril.policy.run import train_task_policy
+from eril.policy.train import BCConfig
+from eril.predictor.run import train_task_predictor
+from eril.predictor.train import PredictorConfig, task_rows
 from eril.tasks.registry import TASK_NAMES
 
 
@@ -86,12 +86,6 @@ def variants(config: ReproduceConfig) -> dict[str, dict]:
     return out
 
 
-def _done(path: Path, key: str, value: dict) -> bool:
-    if not (path / "config.json").exists() or not (path / "model.safetensors").exists():
-        return False
-    return json.loads((path / "config.json").read_text()).get(key) == value
-
-
 def train_task(job: tuple[ReproduceConfig, str]) -> str:
     """Every model of one task: predictors, the baseline policy, the fine-tuned variants."""
     import torch
@@ -103,44 +97,27 @@ def train_task(job: tuple[ReproduceConfig, str]) -> str:
     info = read_info(dataset)
     frame = load_key_actions(dataset, [task])
     rows = task_rows(frame, task)
+    predictors = root / "predictors"
     # 1. predictors on filtered and unfiltered data
     for variant, filtered in (("filtered", True), ("unfiltered", False)):
         pconf = replace(config.predictor, filtered=filtered, seed=config.seed)
-        path = root / "predictors" / variant / task
-        if not _done(path, "train", asdict(pconf)):
-            result = train_predictor(rows, pconf, [task])
-            save_predictor(result.model, path, {"tasks": [task], "train": asdict(pconf), "metrics": result.metrics})
+        train_task_predictor(rows, [task], predictors / variant / task, pconf, f"{task} ({variant})")
     # 2. the pretrained baseline: behaviour cloning
-    bconf = replace(config.bc, seed=config.seed)
     base = root / "policies" / "baseline" / task
-    if not _done(base, "bc_config", asdict(bconf)):
-        names = info["tasks"][task].get("task_state_names", [])
-        policy, record = train_policy(
-            frame, info["tasks"][task]["num_variations"], bconf, anchors=anchor_triples(names)
-        )
-        save_policy(policy, base, {"task": task, "bc_config": asdict(bconf), "train": record})
-    policy, _ = load_policy(base)
+    train_task_policy(frame, info["tasks"][task], task, base, replace(config.bc, seed=config.seed))
     # 3. the internal-features predictor: inputs extended with the baseline policy's hidden features
+    policy, _ = load_policy(base)
+    with torch.no_grad():
+        features = policy(policy_batch(rows)).features.numpy()
     pconf = replace(config.predictor, filtered=True, seed=config.seed)
-    path = root / "predictors" / "internal" / task
-    if not _done(path, "train", asdict(pconf)):
-        with torch.no_grad():
-            features = policy(policy_batch(rows)).features.numpy()
-        with_features = rows.assign(**{"policy.features": list(features)})
-        result = train_predictor(with_features, pconf, [task])
-        save_predictor(result.model, path, {"tasks": [task], "train": asdict(pconf), "metrics": result.metrics})
+    with_features = rows.assign(**{"policy.features": list(features)})
+    train_task_predictor(with_features, [task], predictors / "internal" / task, pconf, f"{task} (policy features)")
     # 4. fine-tuned variants
     for name, spec in variants(config).items():
-        if spec["kind"] != "finetune":
-            continue
-        fconf = replace(config.finetune, lam=spec["lam"], seed=config.seed)
-        target = root / "policies" / name / task
-        key = {"finetune": asdict(fconf), "predictor": spec["predictor"]}
-        if _done(target, "variant", key):
-            continue
-        predictor, _ = load_predictor(root / "predictors" / spec["predictor"] / task)
-        tuned, record = finetune_policy(policy, predictor, frame, fconf)
-        save_policy(tuned, target, {"task": task, "variant": key, "finetune": record})
+        if spec["kind"] == "finetune":
+            fconf = replace(config.finetune, lam=spec["lam"], seed=config.seed)
+            target = root / "policies" / name / task
+            finetune_task(frame, task, base, predictors / spec["predictor"] / task, target, fconf)
     return task
 
 
@@ -203,8 +180,3 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
     report = write_report(config, root, variants(config), timings)
     log(f"report in {report}")
     return report
-
-
-def summary_of(values: list[float]) -> tuple[float, float]:
-    arr = np.asarray([v for v in values if v is not None], dtype=float)
-    return (float(arr.mean()), float(arr.std())) if len(arr) else (float("nan"), float("nan"))

@@ -14,6 +14,21 @@ from eril.policy.checkpoint import load_policy, save_policy
 from eril.predictor.checkpoint import load_predictor
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
+from eril.resume import checkpoint_done
+
+
+def finetune_task(frame, task: str, pretrained: Path, predictor_dir: Path, directory: Path, config: FinetuneConfig):
+    """Fine-tune the policy at ``pretrained`` with the predictor at ``predictor_dir`` into
+    ``directory``, unless it is there with these settings; returns the fine-tuning record."""
+    if not checkpoint_done(directory, finetune_config=asdict(config), predictor=str(predictor_dir)):
+        policy, _ = load_policy(pretrained)
+        predictor, _ = load_predictor(predictor_dir)
+        tuned, record = finetune_policy(policy, predictor, frame[frame["task"] == task], config)
+        extra = {"task": task, "pretrained": str(pretrained), "predictor": str(predictor_dir)}
+        save_policy(tuned, directory, {**extra, "finetune_config": asdict(config), "finetune": record})
+        history = {k: v for k, v in record["history"].items() if k in ("val_task", "val_energy")}
+        training_curves(directory / "curve.png", history, f"{task}: fine-tuning, lambda={config.lam:g}")
+    return json.loads((directory / "config.json").read_text())["finetune"]
 
 
 def finetune_policies(
@@ -31,24 +46,7 @@ def finetune_policies(
     tasks = tasks or sorted(frame["task"].unique())
     rows = []
     for task in tqdm(tasks, desc=f"fine-tuning (lambda={config.lam:g})", leave=False):
-        directory = out / task
-        meta_path = directory / "config.json"
-        done = meta_path.exists() and json.loads(meta_path.read_text()).get("finetune", {}).get("config") == asdict(
-            config
-        )
-        if not done:
-            policy, _ = load_policy(Path(policy_dir) / task)
-            predictor, _ = load_predictor(Path(predictor_dir) / task)
-            tuned, record = finetune_policy(policy, predictor, frame[frame["task"] == task], config)
-            extra = {
-                "task": task,
-                "pretrained": str(Path(policy_dir) / task),
-                "predictor": str(Path(predictor_dir) / task),
-            }
-            save_policy(tuned, directory, {**extra, "finetune": record})
-            history = {k: v for k, v in record["history"].items() if k in ("val_task", "val_energy")}
-            training_curves(directory / "curve.png", history, f"{task}: fine-tuning, lambda={config.lam:g}")
-        record = json.loads(meta_path.read_text())["finetune"]
+        record = finetune_task(frame, task, Path(policy_dir) / task, Path(predictor_dir) / task, out / task, config)
         before, after = record["val_before"], record["val_after"]
         rows.append([paper_name(task), before["task"], after["task"], before["energy"], after["energy"]])
     table = markdown_table(["Task", "val L_task before", "after", "val L_energy before", "after"], rows, digits=4)

@@ -14,6 +14,22 @@ from eril.policy.checkpoint import save_policy
 from eril.policy.train import BCConfig, anchor_triples, train_policy
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
+from eril.resume import checkpoint_done
+
+
+def train_task_policy(frame, task_info: dict, task: str, directory: Path, config: BCConfig) -> dict:
+    """Behaviour-clone ``task`` into ``directory`` unless it is there with these settings; returns
+    the training record. ``task_info``: the dataset's ``meta/info.json`` entry of the task."""
+    if not checkpoint_done(directory, bc_config=asdict(config)):
+        policy, record = train_policy(
+            frame[frame["task"] == task],
+            task_info["num_variations"],
+            config,
+            anchors=anchor_triples(task_info.get("task_state_names", [])),
+        )
+        save_policy(policy, directory, {"task": task, "bc_config": asdict(config), "train": record})
+        training_curves(directory / "curve.png", record["history"], f"{task}: behaviour cloning", record["best_epoch"])
+    return json.loads((directory / "config.json").read_text())["train"]
 
 
 def train_policies(
@@ -27,22 +43,7 @@ def train_policies(
     tasks = tasks or sorted(frame["task"].unique())
     rows = []
     for task in tqdm(tasks, desc="behaviour cloning", leave=False):
-        directory = out / task
-        meta_path = directory / "config.json"
-        done = meta_path.exists() and json.loads(meta_path.read_text()).get("train", {}).get("config") == asdict(config)
-        if not done:
-            task_info = info["tasks"][task]
-            policy, record = train_policy(
-                frame[frame["task"] == task],
-                task_info["num_variations"],
-                config,
-                anchors=anchor_triples(task_info.get("task_state_names", [])),
-            )
-            save_policy(policy, directory, {"task": task, "dataset": str(dataset), "train": record})
-            training_curves(
-                directory / "curve.png", record["history"], f"{task}: behaviour cloning", record["best_epoch"]
-            )
-        record = json.loads(meta_path.read_text())["train"]
+        record = train_task_policy(frame, info["tasks"][task], task, out / task, config)
         rows.append(
             [paper_name(task), record["val_loss"], 100 * record["val_parts"]["position_error_m"], record["best_epoch"]]
         )

@@ -7,52 +7,38 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from tqdm import tqdm
 
 from eril.data.dataset import load_key_actions
-from eril.predictor.checkpoint import load_predictor, save_predictor
+from eril.predictor.checkpoint import save_predictor
 from eril.predictor.train import PredictorConfig, task_rows, train_predictor
 from eril.report.plots import training_curves
 from eril.report.tables import latex_table, markdown_table, paper_name
+from eril.resume import checkpoint_done
+
+
+def train_task_predictor(rows, tasks: list[str], directory: Path, config: PredictorConfig, title: str) -> dict:
+    """Train one predictor (``tasks`` = one task, or several for a shared one) into ``directory``,
+    unless it is there already with these settings; returns its per-task test metrics."""
+    if not checkpoint_done(directory, train=asdict(config)):
+        result = train_predictor(rows, config, tasks, shared=len(tasks) > 1)
+        save_predictor(result.model, directory, {"tasks": tasks, "train": asdict(config), "metrics": result.metrics})
+        training_curves(directory / "curve.png", result.history, title, result.best_epoch)
+    return json.loads((directory / "config.json").read_text())["metrics"]
 
 
 def _train_variant(frame, tasks, out: Path, config: PredictorConfig, shared: bool) -> dict[str, dict]:
     variant = "filtered" if config.filtered else "unfiltered"
-    metrics: dict[str, dict] = {}
     if shared:
-        directory = out / variant / "shared"
-        result = (
-            None
-            if _done(directory, config)
-            else train_predictor(
-                frame[frame["task"].isin(tasks) & frame["episode_success"]], config, tasks, shared=True
-            )
-        )
-        if result is not None:
-            save_predictor(
-                result.model, directory, {"tasks": tasks, "train": asdict(config), "metrics": result.metrics}
-            )
-            training_curves(directory / "curve.png", result.history, f"shared predictor ({variant})", result.best_epoch)
-        return json.loads((directory / "config.json").read_text())["metrics"]
+        rows = pd.concat([task_rows(frame, t) for t in tasks])
+        return train_task_predictor(rows, tasks, out / variant / "shared", config, f"shared predictor ({variant})")
+    metrics: dict[str, dict] = {}
     for task in tqdm(tasks, desc=f"predictors ({variant})", leave=False):
-        directory = out / variant / task
-        if not _done(directory, config):  # resumable: a finished task is not retrained
-            result = train_predictor(task_rows(frame, task), config, [task])
-            save_predictor(
-                result.model, directory, {"tasks": [task], "train": asdict(config), "metrics": result.metrics}
-            )
-            training_curves(directory / "curve.png", result.history, f"{task} ({variant})", result.best_epoch)
-        metrics[task] = json.loads((directory / "config.json").read_text())["metrics"][task]
+        metrics.update(
+            train_task_predictor(task_rows(frame, task), [task], out / variant / task, config, f"{task} ({variant})")
+        )
     return metrics
-
-
-def _done(directory: Path, config: PredictorConfig) -> bool:
-    path = directory / "config.json"
-    return (
-        path.exists()
-        and (directory / "model.safetensors").exists()
-        and json.loads(path.read_text()).get("train") == asdict(config)
-    )
 
 
 def accuracy_rows(metrics: dict[str, dict]) -> list[list]:
@@ -129,8 +115,3 @@ def train_predictors(
         )
     (out / "metrics.json").write_text(json.dumps(results, indent=2))
     return results
-
-
-def load_task_predictor(out: str | Path, task: str, filtered: bool = True):
-    """The trained predictor of ``task`` from a ``train-predictor`` output directory."""
-    return load_predictor(Path(out) / ("filtered" if filtered else "unfiltered") / task)

@@ -9,7 +9,7 @@ before evaluating or saving, or the wrong weights are measured and kept.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -199,7 +199,3 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
             "best_epoch": stopper.best_epoch,
         }
     return TrainResult(model, history, stopper.best_epoch, metrics)
-
-
-def config_dict(config: PredictorConfig) -> dict:
-    return asdict(config)

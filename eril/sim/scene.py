@@ -95,10 +95,6 @@ class Scene:
     graspable_bodies: dict[str, int] = field(default_factory=dict)  # name -> body id
     grasp_welds: dict[str, int] = field(default_factory=dict)  # name -> equality id (hand weld)
 
-    @property
-    def camera_names(self) -> tuple[str, ...]:
-        return CAMERA_NAMES
-
 
 def compile_scene(spec: mujoco.MjSpec, graspable: Sequence[str] = ()) -> Scene:
     """Add an inactive hand weld per graspable body (activated at grasp time) and compile."""

@@ -20,7 +20,6 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from eril.robot import panda
 from eril.sim import scene as scene_lib
 from eril.sim.executor import PandaSim
 from eril.sim.rotations import mat_to_wxyz, quat_mul, wxyz_to_mat, wxyz_to_xyzw, yaw_quat_wxyz
@@ -271,8 +270,3 @@ def near_yaw(yaw: float, reference: float, symmetry: float) -> float:
     """
     k = np.round((reference - yaw) / symmetry)
     return float(yaw + k * symmetry)
-
-
-def finger_span() -> float:
-    """Full opening between the fingertips in m."""
-    return 2 * panda.FINGER_MAX

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from eril.errors import ErilError, InvalidActionError, SimulationError
+from eril.errors import InvalidActionError, SimulationError
 from eril.sim.executor import ActionResult, PandaSim, SimConfig
 from eril.sim.key_action import KeyAction
 from eril.tasks.base import Task
@@ -113,32 +113,23 @@ class DemoRunner:
     def execute_waypoints(self, record: DemoRecord, before_action: Callable[[int], None] | None = None) -> None:
         """Execute the current episode's waypoints (after :meth:`reset`), appending to ``record``."""
         sim, task = self.sim, self.task
-        gripper_open = 1.0
+        command = 1.0  # gripper opening fraction; demos start open
         for k, wp in enumerate(task.waypoints(sim)):
             # After mj_step, body poses lag the state by one step: refresh them, so that a pose
             # hook sees the same world however the state was reached (replays are exact).
             mujoco.mj_kinematics(sim.model, sim.data)
             pos, quat = wp.pose()
-            if wp.gripper is not None:
-                gripper_open = 1.0 if wp.gripper > 0.5 else 0.0
-            opening = None if wp.gripper in (None, 0.0, 1.0) else float(wp.gripper)
-            action = KeyAction.from_array(np.concatenate([pos, quat, [gripper_open, float(wp.ignore_collisions)]]))
+            if wp.gripper is not None:  # None keeps the previous command
+                command = float(wp.gripper)
+            opening = None if command in (0.0, 1.0) else command  # a finer command, e.g. 10 % open
+            action = KeyAction.from_array(
+                np.concatenate([pos, quat, [float(command > 0.5), float(wp.ignore_collisions)]])
+            )
             if before_action is not None:
                 before_action(k)
             robot_state = sim.observe().to_vector()
             task_state = task.low_dim_state(sim).copy()
-            if opening is None and wp.gripper is None:
-                # "keep": repeat the current command, including a finer one from before
-                opening = float(sim.data.ctrl[14] / 0.04)
             result = sim.execute(action, linear_only=wp.linear, gripper_opening=opening)
             record.key_actions.append(
                 KeyActionRecord(k, wp.name, action.to_array(), robot_state, task_state, opening, wp.linear, result)
             )
-
-
-def run_demo(task: str, variation: int, seed: int, sim_config: SimConfig | None = None) -> DemoRecord:
-    """Convenience: build the task and run one demo."""
-    return DemoRunner(task, sim_config).run(variation, seed)
-
-
-__all__ = ["DemoRecord", "DemoRunner", "ErilError", "KeyActionRecord", "run_demo"]
