@@ -13,11 +13,17 @@ import toppra
 import toppra.algorithm
 import toppra.constraint
 
+from eril.errors import InvalidActionError
+
 logging.getLogger("toppra").setLevel(logging.WARNING)
 
 
-class TimingError(RuntimeError):
-    """toppra could not parameterise the path (should not happen for a feasible path)."""
+class TimingError(InvalidActionError):
+    """toppra could not time-parameterise the path a key action asked for.
+
+    An invalid action, like an unreachable target: the episode that issued it ends as a failure
+    with this reason, and the process goes on (a policy's odd path must never end a whole run).
+    """
 
 
 def _dedupe(path: np.ndarray, min_step: float = 1e-6) -> np.ndarray:
@@ -53,6 +59,19 @@ def time_parameterize(
     path = _dedupe(np.asarray(path, dtype=np.float64))
     if len(path) < 2:
         return np.zeros((0, path.shape[1])), np.zeros((0, path.shape[1]))
+    if not np.all(np.isfinite(path)):
+        raise TimingError("the joint path has non-finite waypoints")
+    try:
+        return _parameterize(path, qd_max, qdd_max, dt)
+    except TimingError:
+        raise
+    except Exception as exc:  # toppra / scipy / qpOASES raise assorted types for degenerate paths
+        raise TimingError(f"toppra failed on a {len(path)}-point path: {type(exc).__name__}: {exc}") from exc
+
+
+def _parameterize(
+    path: np.ndarray, qd_max: np.ndarray, qdd_max: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
     ss = arc / arc[-1]
     if len(path) == 2:
@@ -73,6 +92,8 @@ def time_parameterize(
     times = np.minimum(np.arange(1, n + 1) * dt, duration)
     q_ref = np.asarray(trajectory(times))
     qd_ref = np.asarray(trajectory(times, 1))
+    if not (np.all(np.isfinite(q_ref)) and np.all(np.isfinite(qd_ref))):
+        raise TimingError("toppra returned a non-finite trajectory for the path")
     q_ref[-1] = path[-1]
     qd_ref[-1] = 0.0
     return q_ref, qd_ref

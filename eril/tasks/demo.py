@@ -5,10 +5,16 @@ action with the simulation core (straight line only if the waypoint says ``linea
 collisions ignored if it says ``ignore_collisions``), recording every physics step, then
 apply its gripper instruction. A demo whose success check fails, or whose waypoint cannot be
 reached, is retried from a fresh seed (RLBench retries up to 10 times).
+
+Any failure inside an attempt (an invalid waypoint, a path toppra cannot time, unstable
+physics, or an unexpected exception from the libraries underneath) ends that attempt only:
+it is retried, and the last attempt's reason is kept in :attr:`DemoRecord.failure`, so one bad
+seed can never end the collection of a shard.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -16,13 +22,15 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from eril.errors import InvalidActionError, SimulationError
+from eril.errors import ErilError
 from eril.sim.executor import ActionResult, PandaSim, SimConfig
 from eril.sim.key_action import KeyAction
 from eril.tasks.base import Task
 from eril.tasks.registry import make_task
 
 MAX_ATTEMPTS = 10
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -103,8 +111,18 @@ class DemoRunner:
                 record.success = self.task.check_success(self.sim)
                 if not record.success:
                     record.failure = "the success condition does not hold after the last waypoint"
-            except (InvalidActionError, SimulationError) as exc:
+            except MemoryError:
+                raise
+            except Exception as exc:
+                # ErilError: what eril detects (invalid waypoint, TimingError, SimulationError).
+                # Anything else is a library failing on this seed's geometry: still one attempt's
+                # failure, recorded and retried, never the end of the shard.
+                if not isinstance(exc, ErilError):
+                    log.warning(
+                        "%s: unexpected %s in a demo attempt", self.task.name, type(exc).__name__, exc_info=True
+                    )
                 record.failure = f"{type(exc).__name__}: {exc}"
+                record.success = False
             if record.success:
                 break
         record.wall_time = time.perf_counter() - start

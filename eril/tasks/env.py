@@ -4,6 +4,14 @@ Registered ids ``eril/<task>-v0``, e.g. ``gymnasium.make("eril/close_jar-v0")``.
 protocol: an episode ends on success (checked at every control tick, so a motion stops as
 soon as the task is solved), on an invalid action, or after 25 key actions.
 
+Whatever a policy proposes ends at most its episode: any failure while executing one key
+action (NaN values, an IK target out of reach, a plan that cannot be found, a path that toppra
+cannot time, unstable physics, or an unexpected exception from MuJoCo, mink, OMPL or toppra)
+ends the episode as an invalid action, with ``"<ExceptionType>: <message>"`` in
+``info["invalid_action"]``. Misuse of the environment itself (an action of the wrong shape,
+a variation that is not an integer in range, ``step`` after the episode ended) raises
+:class:`EnvUsageError` / :class:`ResetNeededError`: that is a bug in the caller, not a bad proposal.
+
 Observation (a dict):
 - ``robot_state``: the paper's 21-D s_k (7 joint angles, 7 joint velocities, TCP xyz, TCP quaternion xyzw)
 - ``gripper_open``: 1 if the fingers are more than 95 % open
@@ -13,12 +21,14 @@ Observation (a dict):
 
 from __future__ import annotations
 
+import logging
+import numbers
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from eril.errors import InvalidActionError, SimulationError
+from eril.errors import ErilError
 from eril.sim.cameras import IMAGE_SIZE, CameraRig
 from eril.sim.executor import PandaSim, SimConfig
 from eril.sim.key_action import ACTION_DIM, KeyAction
@@ -26,6 +36,16 @@ from eril.sim.scene import CAMERA_NAMES, WORKSPACE_MAX, WORKSPACE_MIN
 from eril.tasks.registry import TASK_NAMES, make_task
 
 MAX_KEY_ACTIONS = 25  # RLBench / PerAct / RVT-2 evaluation protocol
+
+log = logging.getLogger(__name__)
+
+
+class EnvUsageError(ErilError, ValueError):
+    """The environment was called wrongly: an action of the wrong shape, a bad variation."""
+
+
+class ResetNeededError(ErilError, gym.error.ResetNeeded):
+    """``step`` after the episode ended (or before the first ``reset``): call ``env.reset()``."""
 
 
 class TaskEnv(gym.Env):
@@ -58,6 +78,7 @@ class TaskEnv(gym.Env):
         self._rng = np.random.default_rng()
         self.variation = 0
         self.k = 0
+        self._done = True  # no episode until reset
 
         self.sim.reset()
         self.task.reset(self.sim, 0, np.random.default_rng(0))
@@ -84,13 +105,20 @@ class TaskEnv(gym.Env):
         variation = options.get("variation")
         if variation is None:
             variation = int(self._rng.integers(self.task.num_variations))
-        self.variation = int(variation)
+        self.variation = self._check_variation(variation)
         self.task.reset(self.sim, self.variation, np.random.default_rng(int(self._rng.integers(2**63))))
         self.k = 0
+        self._done = False
         info = {"variation": self.variation, "description": self.task.describe(self.variation)}
         return self._observe(), info
 
     def step(self, action: np.ndarray):
+        if self._done:
+            raise ResetNeededError(
+                f"{self.task.name}: the episode has ended (success, invalid action or {self.max_key_actions} key "
+                "actions) or was never started; call env.reset() before env.step()"
+            )
+        action = self._check_action(action)
         self.k += 1
         info: dict[str, Any] = {"key_action": self.k - 1, "invalid_action": None}
         try:
@@ -104,14 +132,48 @@ class TaskEnv(gym.Env):
                 motion=result.motion,
                 clipped=result.clipped,
             )
-        except (InvalidActionError, SimulationError) as exc:
+            success = bool(self.task.check_success(self.sim))
+        except MemoryError:
+            raise
+        except Exception as exc:
+            # ErilError covers what eril detects itself (InvalidActionError incl. TimingError,
+            # SimulationError). The last-resort catch is deliberate: an exception that a library
+            # raises inside one key action (mink, OMPL, toppra, MuJoCo) is a property of that
+            # action, and must end its episode, never the evaluation or reproduce run around it.
+            if not isinstance(exc, ErilError):
+                log.warning(
+                    "%s: unexpected %s while executing a key action", self.task.name, type(exc).__name__, exc_info=True
+                )
             info.update(work=0.0, n_steps=0, joint_path_length=0.0, collided=False, motion="invalid")
             info["invalid_action"] = f"{type(exc).__name__}: {exc}"
-        success = self.task.check_success(self.sim)
+            success = False
         info["success"] = success
         terminated = success or info["invalid_action"] is not None
         truncated = not terminated and self.k >= self.max_key_actions
+        self._done = terminated or truncated
         return self._observe(), float(success), terminated, truncated, info
+
+    def _check_action(self, action: Any) -> np.ndarray:
+        """The action as a float64 (9,) array, or EnvUsageError: never reshaped or truncated."""
+        try:
+            array = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise EnvUsageError(f"the action must be {ACTION_DIM} numbers, got {action!r}") from exc
+        if array.shape != (ACTION_DIM,):
+            raise EnvUsageError(
+                f"the action must have shape ({ACTION_DIM},) [x, y, z, qx, qy, qz, qw, gripper_open, "
+                f"ignore_collisions], got shape {array.shape}"
+            )
+        return array
+
+    def _check_variation(self, variation: Any) -> int:
+        n = self.task.num_variations
+        if isinstance(variation, bool) or not isinstance(variation, numbers.Integral):
+            # 1.5 or "2" would otherwise be truncated or parsed silently into another variation
+            raise EnvUsageError(f"{self.task.name}: variation must be an integer 0..{n - 1}, got {variation!r}")
+        if not 0 <= int(variation) < n:
+            raise EnvUsageError(f"{self.task.name}: variation must be in 0..{n - 1}, got {variation}")
+        return int(variation)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
