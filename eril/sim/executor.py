@@ -13,7 +13,9 @@ One key action, the way RLBench executes it (``EndEffectorPoseViaPlanning`` + gr
    the fingers (a weld to the hand, as RLBench attaches it), opening releases it.
 
 Every physics step of all four phases is metered: tau = ``qfrc_actuator`` and q of the 7 arm
-joints, so E_act(k) (paper Eq. 3) is exact for the steps that execute action k.
+joints, so E_act(k) (paper Eq. 3) is exact for the steps that execute action k. ``qfrc_actuator``
+is the torque before the implicit integrator's damping correction (the acting torque differs by
+up to 1.9 Nm per step, 0.1-0.4 % of an episode's work; see :mod:`eril.work`).
 """
 
 from __future__ import annotations
