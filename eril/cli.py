@@ -77,6 +77,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         seed=args.seed,
         cameras=[c for c in args.cameras.split(",") if c] if args.cameras else [],
         shard_size=args.shard_size,
+        counterfactuals=args.counterfactuals,
     )
     summary = collect(config, command=" ".join(["eril", *sys.argv[1:]]))
     print(
@@ -271,6 +272,14 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds derive from it)")
     col.add_argument("--cameras", default="", help="comma-separated cameras to store at each keyframe")
     col.add_argument("--shard-size", type=int, default=10, help="episodes per shard file")
+    col.add_argument(
+        "--counterfactuals",
+        type=int,
+        default=0,
+        metavar="K",
+        help="also execute K perturbed actions (and the expert action) from each key action's restored state, "
+        "labelled with their work as rows with counterfactual = True",
+    )
     col.set_defaults(func=_cmd_collect)
     filt = sub.add_parser("filter", help="flag atypical key actions with HDBSCAN (adds an 'atypical' column)")
     filt.add_argument("dataset")

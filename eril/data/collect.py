@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 import eril
 from eril.data import schema
+from eril.data.counterfactuals import SnapshotRecorder, counterfactual_rows
 from eril.data.keyframes import keypoint_discovery, tick_frames
 from eril.data.schema import DatasetError
 from eril.tasks.demo import DemoRecord, DemoRunner
@@ -43,10 +44,14 @@ class CollectConfig:
     cameras: list[str] = field(default_factory=list)
     shard_size: int = 10
     max_attempts: int = 10
+    counterfactuals: int = 0  # perturbed actions executed from each key action's state (eril.data.counterfactuals)
 
     def settings(self) -> dict:
         """What must match for a resumed collection to be the same collection."""
-        return {k: v for k, v in asdict(self).items() if k not in ("out", "workers")}
+        out = {k: v for k, v in asdict(self).items() if k not in ("out", "workers")}
+        if not self.counterfactuals:  # a collection without them is what collections were before the option
+            del out["counterfactuals"]
+        return out
 
 
 def episode_seed(seed: int, task: str, episode: int) -> int:
@@ -105,6 +110,8 @@ def _episode_rows(record: DemoRecord, episode: int, seed: int) -> tuple[dict, di
         rows["collided"].append(r.collided)
         rows["motion"].append(r.motion)
         rows["episode_success"].append(record.success)
+        rows["counterfactual"].append(False)
+        rows["perturbation"].append([0.0] * schema.PERTURBATION_DIM)
     n_keyframes = 0
     if record.key_actions:
         first = record.key_actions[0]
@@ -163,14 +170,23 @@ def run_shard(job: tuple[CollectConfig, str, int, int]) -> tuple[str, int, int, 
                     depth_mm = np.nan_to_num(frame.depth * 1000.0, posinf=0.0).clip(0, 65535).astype(np.uint16)
                     shots.append((k, cam, _png(frame.rgb), _png(depth_mm)))
 
+            on_attempt, before_action = (lambda _a, shots=shots: shots.clear()), (snap if rig is not None else None)
+            recorder = None
+            if config.counterfactuals:
+                recorder = SnapshotRecorder(runner, before_action, on_attempt)
+                on_attempt, before_action = recorder.on_attempt, recorder.before_action
             record = runner.run(
                 episode_variation(task, episode),
                 seed,
                 max_attempts=config.max_attempts,
-                on_attempt=lambda _a, shots=shots: shots.clear(),
-                before_action=snap if rig is not None else None,
+                on_attempt=on_attempt,
+                before_action=before_action,
             )
             rows, episode_row, n = _episode_rows(record, episode, seed)
+            if recorder is not None:
+                extra = counterfactual_rows(runner, record, recorder.snapshots, config.counterfactuals, episode, seed)
+                for name, values in extra.items():
+                    rows[name].extend(values)
             for name, values in rows.items():
                 columns[name].extend(values)
             for name, value in episode_row.items():
@@ -230,6 +246,8 @@ def collect(config: CollectConfig, command: str = "") -> dict:
     """Collect (or resume collecting) a dataset; returns the final counts."""
     if config.demos < 1:
         raise DatasetError(f"--demos must be at least 1, got {config.demos}")
+    if config.counterfactuals < 0:
+        raise DatasetError(f"--counterfactuals must be 0 or more, got {config.counterfactuals}")
     for task in config.tasks:
         task_class(task)  # unknown names fail here, with the valid ones listed
     root = Path(config.out)

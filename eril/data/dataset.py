@@ -58,6 +58,8 @@ def _load(root: Path, kind: str, table_schema: pa.Schema, tasks: list[str] | Non
 def load_key_actions(root: str | Path, tasks: list[str] | None = None) -> pd.DataFrame:
     """One row per key action (see :data:`eril.data.schema.KEY_ACTION_SCHEMA`)."""
     frame = _load(Path(root), "data", schema.KEY_ACTION_SCHEMA, tasks, REQUIRED_KEY_ACTION_COLUMNS)
+    if "counterfactual" not in frame.columns:  # datasets collected before counterfactual rows existed
+        frame["counterfactual"] = False
     return frame.sort_values(["task", "episode", "k"], kind="stable").reset_index(drop=True)
 
 

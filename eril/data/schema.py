@@ -25,6 +25,7 @@ from eril.errors import ErilError
 SCHEMA_VERSION = "eril-dataset/1"
 STATE_DIM = 21  # 7 q, 7 qd, TCP xyz, TCP quaternion xyzw
 ACTION_DIM = 9  # xyz, quaternion xyzw, gripper_open, ignore_collisions
+PERTURBATION_DIM = 8  # position delta, rotation vector, gripper / ignore-collisions flag changes
 
 STATE_NAMES = (
     [f"q{j}" for j in range(1, 8)]
@@ -51,6 +52,11 @@ KEY_ACTION_SCHEMA = pa.schema(
         ("collided", pa.bool_()),
         ("motion", pa.string()),  # linear / planned / ...
         ("episode_success", pa.bool_()),
+        # Counterfactual rows (``eril collect --counterfactuals K``, see eril.data.counterfactuals):
+        # actions executed from the restored state of key action k; behaviour cloning drops them.
+        ("counterfactual", pa.bool_()),
+        # [dx, dy, dz] m, rotation vector [rx, ry, rz] rad (world), flag changes: all 0 for demo rows.
+        ("perturbation", pa.list_(pa.float64(), PERTURBATION_DIM)),
     ]
 )
 
