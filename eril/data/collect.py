@@ -3,13 +3,23 @@
 Episodes are independent and seeded by (collection seed, task, episode index), so any number
 of worker processes writes the same dataset. Work is split into shards of ``shard_size``
 episodes of one task; a worker writes a shard's files atomically (temporary file + rename),
-the episodes file last, and a shard whose episodes file exists is complete. Running the same
-command again after an interruption skips complete shards and redoes the rest: nothing is
-lost and nothing is written twice.
+then its manifest (episode range, row counts, sha256 of each file), and a shard is complete
+when its manifest and files agree (:func:`eril.data.schema.verify_shard`). Running the same
+command again after an interruption (or after deleting a damaged file) skips complete shards
+and redoes the rest: nothing is lost and nothing is written twice.
+
+One collector at a time: ``collect`` holds an exclusive ``flock`` on ``DIR/meta/collect.lock``
+while it writes (released by the OS if the process dies, so a killed collection resumes);
+a second collector into the same directory is refused. Settings are validated before anything
+is written, and a rerun with nothing to do writes nothing (a complete read-only dataset is fine).
+New shards added to a filtered dataset make the HDBSCAN flags stale: ``meta/filter.json`` is
+removed, so that ``eril filter`` (and ``eril reproduce``) runs again.
 """
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import io
 import json
 import multiprocessing as mp
@@ -22,7 +32,6 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 from tqdm import tqdm
 
 import eril
@@ -31,7 +40,7 @@ from eril.data.counterfactuals import SnapshotRecorder, counterfactual_rows
 from eril.data.keyframes import keypoint_discovery, tick_frames
 from eril.data.schema import DatasetError
 from eril.tasks.demo import DemoRecord, DemoRunner
-from eril.tasks.registry import TASK_NAMES, task_class
+from eril.tasks.registry import task_class
 
 
 @dataclass
@@ -46,6 +55,27 @@ class CollectConfig:
     max_attempts: int = 10
     counterfactuals: int = 0  # perturbed actions executed from each key action's state (eril.data.counterfactuals)
 
+    def validate(self) -> None:
+        """Refuse settings that cannot make a dataset, before anything is written (DatasetError)."""
+        from eril.sim.scene import CAMERA_NAMES
+
+        if not self.tasks:
+            raise DatasetError("no tasks to collect: give --tasks all or comma-separated task names")
+        for task in self.tasks:
+            task_class(task)  # unknown names fail here, with the valid ones listed
+        if len(set(self.tasks)) != len(self.tasks):
+            raise DatasetError(f"--tasks names a task twice: {self.tasks}")
+        for name, value in (("demos", self.demos), ("shard-size", self.shard_size), ("workers", self.workers)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise DatasetError(f"--{name} must be an integer of at least 1, got {value!r}")
+        if self.max_attempts < 1:
+            raise DatasetError(f"max_attempts must be at least 1, got {self.max_attempts}")
+        unknown = [c for c in self.cameras if c not in CAMERA_NAMES]
+        if unknown:
+            raise DatasetError(f"unknown cameras {unknown}; available: {', '.join(CAMERA_NAMES)}")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise DatasetError(f"--cameras names a camera twice: {self.cameras}")
+
     def settings(self) -> dict:
         """What must match for a resumed collection to be the same collection."""
         out = {k: v for k, v in asdict(self).items() if k not in ("out", "workers")}
@@ -54,8 +84,14 @@ class CollectConfig:
         return out
 
 
+def task_key(task: str) -> int:
+    """A stable integer from the task's name (sha256): adding or reordering tasks reseeds none."""
+    return int.from_bytes(hashlib.sha256(task.encode()).digest()[:8], "little")
+
+
 def episode_seed(seed: int, task: str, episode: int) -> int:
-    return int(np.random.SeedSequence([seed, TASK_NAMES.index(task), episode]).generate_state(1)[0])
+    """Seed of one collection episode, from (collection seed, task name, episode index)."""
+    return int(np.random.SeedSequence([seed, task_key(task), episode]).generate_state(1)[0])
 
 
 def episode_variation(task: str, episode: int) -> int:
@@ -71,15 +107,33 @@ def plan_shards(config: CollectConfig) -> list[tuple[str, int, int]]:
     ]
 
 
-def shard_done(root: Path, task: str, start: int, end: int) -> bool:
-    return (root / "episodes" / task / schema.shard_name(start, end)).exists()
+def shard_kinds(config: CollectConfig) -> tuple[str, ...]:
+    return ("data", "images", "episodes") if config.cameras else ("data", "episodes")
 
 
-def _write_atomic(table: pa.Table, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    pq.write_table(table, tmp, compression="zstd")
-    os.replace(tmp, path)
+def shard_done(root: Path, task: str, start: int, end: int, kinds: tuple[str, ...] = ("data", "episodes")) -> bool:
+    """Whether the shard is complete: its manifest exists and its ``kinds`` files match it.
+
+    A shard with a missing, truncated or corrupt file is not done, and is regenerated.
+    Datasets collected before manifests: done when the episodes file and ``kinds`` files exist.
+    """
+    try:
+        if schema.manifest_path(root, task, start, end).exists():
+            schema.verify_shard(root, task, start, end, kinds)
+            return True
+    except DatasetError:
+        return False
+    if (root / "meta" / "info.json").exists():
+        try:
+            legacy = schema.read_info(root).get("shard_manifests") != schema.MANIFEST_VERSION
+        except DatasetError:
+            return False
+        if legacy:
+            return all(schema.shard_path(root, k, task, start, end).is_file() for k in kinds)
+    return False
+
+
+_write_atomic = schema.write_table_atomic
 
 
 def _png(array: np.ndarray) -> bytes:
@@ -203,8 +257,9 @@ def run_shard(job: tuple[CollectConfig, str, int, int]) -> tuple[str, int, int, 
     _write_atomic(pa.Table.from_pydict(columns, schema=schema.KEY_ACTION_SCHEMA), root / "data" / task / name)
     if config.cameras:
         _write_atomic(pa.Table.from_pydict(images, schema=schema.IMAGE_SCHEMA), root / "images" / task / name)
-    # Last: its existence marks the shard complete.
     _write_atomic(pa.Table.from_pydict(episodes, schema=schema.EPISODE_SCHEMA), root / "episodes" / task / name)
+    # Last: the manifest (rows and sha256 of the files above) marks the shard complete.
+    schema.write_manifest(root, task, start, end, shard_kinds(config))
     return task, start, end, successes, steps
 
 
@@ -238,70 +293,159 @@ def _info(config: CollectConfig, command: str) -> dict:
             "arm_motion": {"dtype": "float64", "shape": [1], "unit": "rad"},
             "k": {"dtype": "int32", "shape": [1], "description": "key-action index (step-count feature)"},
         },
+        "shard_manifests": schema.MANIFEST_VERSION,
         "complete": False,
     }
 
 
+def _lock(root: Path) -> int:
+    """Take the dataset's collection lock (exclusive flock); returns its file descriptor.
+
+    flock, not a lock file that exists or not: the OS releases it when the holder dies, so a
+    collection killed by SIGKILL resumes without anyone deleting a stale lock.
+    """
+    path = root / "meta" / "collect.lock"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise DatasetError(f"cannot write into {root} ({exc.strerror or exc}): choose a writable --out") from exc
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+        os.close(fd)
+        raise DatasetError(
+            f"another `eril collect` ({holder}) is writing into {root}; two collectors into one --out would "
+            "write episodes twice: wait for it to finish (then rerun to check), or collect into another --out"
+        ) from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"pid {os.getpid()} on {platform.node()}, since {time.strftime('%Y-%m-%dT%H:%M:%S%z')}".encode(), 0)
+    return fd
+
+
+def _unlock(fd: int) -> None:
+    fcntl.flock(fd, fcntl.LOCK_UN)
+    os.close(fd)
+
+
+def _check_settings(root: Path, info: dict, config: CollectConfig) -> None:
+    if info.get("collection") != config.settings():
+        raise DatasetError(
+            f"{root} holds a collection made with other settings ({info.get('collection')}); "
+            f"rerun with the same settings to resume it, or choose another --out"
+        )
+
+
+def _pending(root: Path, config: CollectConfig) -> list[tuple[str, int, int]]:
+    kinds = shard_kinds(config)
+    return [s for s in plan_shards(config) if not shard_done(root, *s, kinds=kinds)]
+
+
+def _worker_init() -> None:
+    """Pool workers die with the collector (Linux): none goes on writing after a kill -9."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _write_info(info_path: Path, info: dict) -> None:
+    schema.write_bytes_atomic(json.dumps(info, indent=2).encode(), info_path)
+
+
 def collect(config: CollectConfig, command: str = "") -> dict:
-    """Collect (or resume collecting) a dataset; returns the final counts."""
-    if config.demos < 1:
-        raise DatasetError(f"--demos must be at least 1, got {config.demos}")
+    """Collect (or resume collecting) a dataset; returns the final counts.
+
+    Raises DatasetError for invalid settings (before writing anything), an ``--out`` that is
+    not a writable directory, a directory holding another collection, or another collector
+    writing into it.
+    """
+    config.validate()
     if config.counterfactuals < 0:
         raise DatasetError(f"--counterfactuals must be 0 or more, got {config.counterfactuals}")
-    for task in config.tasks:
-        task_class(task)  # unknown names fail here, with the valid ones listed
     root = Path(config.out)
+    if root.exists() and not root.is_dir():
+        raise DatasetError(f"--out {root} is a file, not a directory: choose a directory for the dataset")
     info_path = root / "meta" / "info.json"
+    shards = plan_shards(config)
+    total_eps = sum(e - s for _, s, e in shards)
     if info_path.exists():
         info = schema.read_info(root)
-        if info["collection"] != config.settings():
-            raise DatasetError(
-                f"{root} holds a collection made with other settings ({info['collection']}); "
-                f"rerun with the same settings to resume it, or choose another --out"
-            )
-    else:
-        info = _info(config, command or " ".join(sys.argv))
-        info_path.parent.mkdir(parents=True, exist_ok=True)
-        info_path.write_text(json.dumps(info, indent=2))
-    shards = plan_shards(config)
-    pending = [s for s in shards if not shard_done(root, *s)]
-    done_eps = sum(e - s for _, s, e in shards) - sum(e - s for _, s, e in pending)
-    total_eps = sum(e - s for _, s, e in shards)
-    jobs = [(config, *s) for s in pending]
-    start_time = time.perf_counter()
-    steps = 0
-    with tqdm(total=total_eps, initial=done_eps, unit="episode", desc="collect", dynamic_ncols=True) as bar:
-        if config.workers <= 1:
-            results = map(run_shard, jobs)
-            pool = None
+        _check_settings(root, info, config)
+        if info.get("complete") and not _pending(root, config):
+            # Nothing to do: read only (no lock, no rewrite), so a read-only dataset can be rerun.
+            return _summary(root, info_path, info, total_eps, 0, 0, 0.0)
+    fd = _lock(root)
+    try:
+        if info_path.exists():  # re-read under the lock: another collector may have written it
+            info = schema.read_info(root)
+            _check_settings(root, info, config)
         else:
-            # spawn: fresh interpreters, no GL context or OMPL state shared with the parent
-            pool = mp.get_context("spawn").Pool(config.workers)
-            results = pool.imap_unordered(run_shard, jobs)
-        try:
-            for task, start, end, _ok, n in results:
-                steps += n
-                bar.update(end - start)
-                bar.set_postfix(task=task)
-        finally:
-            if pool is not None:
-                pool.terminate()
-                pool.join()
-    elapsed = time.perf_counter() - start_time
+            info = _info(config, command or " ".join(sys.argv))
+            _write_info(info_path, info)
+        pending = _pending(root, config)
+        filter_json = root / "meta" / "filter.json"
+        stale_filter = bool(pending) and filter_json.exists()
+        if stale_filter:
+            filter_json.unlink()  # new shards have no HDBSCAN flags: the filter must run again
+        if pending and info.get("complete"):
+            info["complete"] = False  # files were missing or damaged: regenerating them
+            _write_info(info_path, info)
+        done_eps = total_eps - sum(e - s for _, s, e in pending)
+        jobs = [(config, *s) for s in pending]
+        start_time = time.perf_counter()
+        steps = 0
+        with tqdm(total=total_eps, initial=done_eps, unit="episode", desc="collect", dynamic_ncols=True) as bar:
+            if config.workers <= 1 or len(jobs) <= 1:
+                results = map(run_shard, jobs)
+                pool = None
+            else:
+                # spawn: fresh interpreters, no GL context or OMPL state shared with the parent
+                pool = mp.get_context("spawn").Pool(min(config.workers, len(jobs)), initializer=_worker_init)
+                results = pool.imap_unordered(run_shard, jobs)
+            try:
+                for task, start, end, _ok, n in results:
+                    steps += n
+                    bar.update(end - start)
+                    bar.set_postfix(task=task)
+            finally:
+                if pool is not None:
+                    pool.terminate()
+                    pool.join()
+        summary = _summary(
+            root, info_path, info, total_eps, total_eps - done_eps, steps, time.perf_counter() - start_time
+        )
+        summary["filter_invalidated"] = stale_filter
+        return summary
+    finally:
+        _unlock(fd)
+
+
+def _summary(root: Path, info_path: Path, info: dict, total: int, new: int, steps: int, elapsed: float) -> dict:
+    """Verify the whole dataset by loading it; record its counts in info.json if they changed."""
     from eril.data.dataset import load_episodes
 
     episodes = load_episodes(root)
-    info["complete"] = True
-    info["counts"] = {
+    if len(episodes) != total:
+        raise DatasetError(f"{root} holds {len(episodes)} episodes after collection, {total} were planned")
+    counts = {
         "episodes": int(len(episodes)),
         "successful_episodes": int(episodes["success"].sum()),
         "key_actions": int(episodes["n_key_actions"].sum()),
     }
-    info_path.write_text(json.dumps(info, indent=2))
+    if not info.get("complete") or info.get("counts") != counts:
+        info["complete"] = True
+        info["counts"] = counts
+        _write_info(info_path, info)
     return {
         "episodes": len(episodes),
-        "new_episodes": total_eps - done_eps,
+        "new_episodes": new,
         "physics_steps": steps,
         "wall_s": elapsed,
         "success": float(episodes["success"].mean()),
+        "filter_invalidated": False,
     }

@@ -11,14 +11,12 @@ actions of failed episodes, which no learner trains on), the parameters go to
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 from sklearn.cluster import HDBSCAN
 
 from eril.data import schema
@@ -73,9 +71,23 @@ def _plot(path: Path, task: str, motion: np.ndarray, work: np.ndarray, atypical:
     plt.close(fig)
 
 
+def _validate(config: FilterConfig) -> None:
+    """Refuse parameters that cannot cluster (e.g. a fraction of 5 flags every point atypical)."""
+    fraction = config.min_cluster_fraction
+    if not (isinstance(fraction, (int, float)) and np.isfinite(fraction) and 0 < fraction <= 1):
+        raise DatasetError(f"--min-cluster-fraction must be in (0, 1], got {fraction!r}")
+    for name, value in (
+        ("--min-samples", config.min_samples),
+        ("min_cluster_size_floor", config.min_cluster_size_floor),
+    ):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise DatasetError(f"{name} must be an integer of at least 1, got {value!r}")
+
+
 def filter_dataset(root: str | Path, config: FilterConfig | None = None, plots: bool = True) -> pd.DataFrame:
     """Flag atypical key actions in place; returns a per-task summary table."""
     config = config or FilterConfig()
+    _validate(config)
     root = Path(root)
     frame = load_key_actions(root)
     frame["atypical"] = False
@@ -131,6 +143,4 @@ def _write_column(root: Path, frame: pd.DataFrame) -> None:
             table = table.set_column(table.column_names.index("atypical"), "atypical", column)
         else:
             table = table.append_column("atypical", column)
-        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-        pq.write_table(table, tmp, compression="zstd")
-        os.replace(tmp, path)
+        schema.write_shard_table(root, path, table)  # atomic, and keeps the shard's manifest in agreement

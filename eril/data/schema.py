@@ -7,22 +7,36 @@ Layout (LeRobot-like; readable with ``pandas.read_parquet``)::
     DIR/data/<task>/shard-<a>-<b>.parquet    one row per key action of episodes a .. b-1
     DIR/episodes/<task>/shard-<a>-<b>.parquet one row per episode a .. b-1
     DIR/images/<task>/shard-<a>-<b>.parquet  camera images at each keyframe (``--cameras``)
+    DIR/manifests/<task>/shard-<a>-<b>.json  the shard's manifest: episode range, rows and sha256 of each file
     DIR/plots/filter_<task>.png              kept and removed samples (after ``eril filter``)
+    DIR/meta/collect.lock                    held (flock) by the one ``eril collect`` writing into DIR
 
-A shard is complete when its episodes file exists: it is written last, atomically.
+A shard is complete when its manifest exists and every file it lists exists with the listed
+sha256 and row count. Files are written atomically (temporary file + rename); the manifest
+last. Loaders verify every shard against its manifest and refuse a missing or mismatching file
+(:class:`DatasetError` naming it); ``eril collect`` regenerates such a shard when rerun. A
+program that rewrites a shard file (``eril filter`` adds a column) writes it with
+:func:`write_shard_table`, which updates the manifest. Datasets collected before manifests
+(no ``shard_manifests`` in info.json) are read with their episodes file as the completion mark
+and their row counts checked.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import re
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from eril.errors import ErilError
+from eril.resume import file_digest
 
 SCHEMA_VERSION = "eril-dataset/1"
+MANIFEST_VERSION = "eril-shard/1"
+SHARD_KINDS = ("data", "episodes", "images")
 STATE_DIM = 21  # 7 q, 7 qd, TCP xyz, TCP quaternion xyzw
 ACTION_DIM = 9  # xyz, quaternion xyzw, gripper_open, ignore_collisions
 PERTURBATION_DIM = 8  # position delta, rotation vector, gripper / ignore-collisions flag changes
@@ -98,14 +112,146 @@ def shard_name(start: int, end: int) -> str:
     return f"shard-{start:05d}-{end:05d}.parquet"
 
 
+def shard_range(name: str) -> tuple[int, int] | None:
+    """(start, end) of a shard file name (``shard-00010-00020.parquet`` / ``.json``), else None."""
+    match = re.fullmatch(r"shard-(\d+)-(\d+)\.(parquet|json)", name)
+    return (int(match[1]), int(match[2])) if match else None
+
+
+def shard_path(root: str | Path, kind: str, task: str, start: int, end: int) -> Path:
+    """Path of one shard file; ``kind`` in :data:`SHARD_KINDS`."""
+    return Path(root) / kind / task / shard_name(start, end)
+
+
+def manifest_path(root: str | Path, task: str, start: int, end: int) -> Path:
+    return Path(root) / "manifests" / task / shard_name(start, end).replace(".parquet", ".json")
+
+
+def write_bytes_atomic(data: bytes, path: Path) -> None:
+    """Write ``path`` so that it is either absent/old or complete (temporary file + rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def write_table_atomic(table: pa.Table, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    pq.write_table(table, tmp, compression="zstd")
+    os.replace(tmp, path)
+
+
+def _file_entry(root: Path, path: Path) -> dict:
+    return {
+        "path": path.relative_to(root).as_posix(),
+        "sha256": file_digest(path),
+        "rows": pq.ParquetFile(path).metadata.num_rows,
+        "bytes": path.stat().st_size,
+    }
+
+
+def write_manifest(root: str | Path, task: str, start: int, end: int, kinds: list[str] | tuple[str, ...]) -> dict:
+    """Write the manifest of a shard whose ``kinds`` files are written: this marks it complete."""
+    root = Path(root)
+    files = {}
+    for kind in kinds:
+        entry = _file_entry(root, shard_path(root, kind, task, start, end))
+        entry["collected_sha256"] = entry["sha256"]  # kept when a later pass rewrites the file
+        files[kind] = entry
+    manifest = {"format_version": MANIFEST_VERSION, "task": task, "start": start, "end": end, "files": files}
+    write_bytes_atomic(json.dumps(manifest, indent=1).encode(), manifest_path(root, task, start, end))
+    return manifest
+
+
+def read_manifest(root: str | Path, task: str, start: int, end: int) -> dict | None:
+    """The shard's manifest, None if it has none; DatasetError if it is unreadable."""
+    path = manifest_path(root, task, start, end)
+    if not path.exists():
+        return None
+    manifest = _read_json_object(path, "a shard manifest")
+    if manifest.get("format_version") != MANIFEST_VERSION or not isinstance(manifest.get("files"), dict):
+        raise DatasetError(
+            f"{path} is not a shard manifest of this eril ({MANIFEST_VERSION}); delete it and rerun the same "
+            "`eril collect` command to regenerate that shard"
+        )
+    if (manifest.get("task"), manifest.get("start"), manifest.get("end")) != (task, start, end):
+        raise DatasetError(
+            f"{path} describes another shard ({manifest.get('task')}, {manifest.get('start')}.."
+            f"{manifest.get('end')}); delete it and rerun the same `eril collect` command"
+        )
+    return manifest
+
+
+REGENERATE = (
+    "rerun the same `eril collect` command: it regenerates every shard whose files are missing or do not "
+    "match their manifest (then rerun `eril filter` if the dataset was filtered)"
+)
+
+
+def verify_shard(root: str | Path, task: str, start: int, end: int, kinds: list[str] | tuple[str, ...]) -> dict:
+    """The shard's manifest, after checking that its ``kinds`` files exist with the listed sha256.
+
+    Raises DatasetError naming the file: no manifest (an interrupted shard), a file missing, or
+    a file whose checksum differs (truncated, corrupt, changed by hand).
+    """
+    root = Path(root)
+    mpath = manifest_path(root, task, start, end)
+    manifest = read_manifest(root, task, start, end)
+    if manifest is None:
+        raise DatasetError(f"{mpath} does not exist: shard {task} {start}..{end - 1} is incomplete; {REGENERATE}")
+    for kind in kinds:
+        entry = manifest["files"].get(kind)
+        if entry is None:
+            raise DatasetError(f"{mpath} lists no {kind} file for shard {task} {start}..{end - 1}; {REGENERATE}")
+        path = root / entry["path"]
+        if not path.is_file():
+            raise DatasetError(f"{path} is missing (listed in {mpath}); {REGENERATE}")
+        if file_digest(path) != entry["sha256"]:
+            raise DatasetError(
+                f"{path} is truncated or corrupt: its sha256 differs from the one in {mpath} "
+                f"(or the file was changed by hand); {REGENERATE}"
+            )
+    return manifest
+
+
+def write_shard_table(root: str | Path, path: Path, table: pa.Table) -> None:
+    """Rewrite one shard file (e.g. ``eril filter`` adding a column) and update its manifest.
+
+    Use this, not a plain write, for any file under data/, episodes/ or images/: the loaders
+    refuse a file whose sha256 differs from its manifest's.
+    """
+    root = Path(root)
+    write_table_atomic(table, path)
+    kind, task = path.parent.parent.name, path.parent.name
+    bounds = shard_range(path.name)
+    manifest = read_manifest(root, task, *bounds) if bounds else None
+    if manifest is None or kind not in manifest["files"]:
+        return  # a dataset collected before manifests: nothing to update
+    entry = manifest["files"][kind]
+    entry.update({k: v for k, v in _file_entry(root, path).items() if k != "path"})
+    write_bytes_atomic(json.dumps(manifest, indent=1).encode(), manifest_path(root, task, *bounds))
+
+
+def _read_json_object(path: Path, what: str) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{path} is not text (binary data); {what} is corrupt") from exc
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path} is not valid JSON ({exc}); {what} is corrupt") from exc
+    except OSError as exc:
+        raise DatasetError(f"{path} cannot be read ({exc.strerror or exc})") from exc
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path} holds a JSON {type(data).__name__}, not an object; {what} is corrupt")
+    return data
+
+
 def read_info(root: str | Path) -> dict:
     path = Path(root) / "meta" / "info.json"
     if not path.exists():
         raise DatasetError(f"{path} does not exist: {root} is not an eril dataset (make one with `eril collect`)")
-    try:
-        info = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{path} is not valid JSON ({exc}); the dataset metadata is corrupt") from exc
+    info = _read_json_object(path, "the dataset metadata")
     version = info.get("schema_version")
     if version != SCHEMA_VERSION:
         raise DatasetError(

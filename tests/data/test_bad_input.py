@@ -6,7 +6,7 @@ import pytest
 
 from eril.cli import main
 from eril.data.dataset import load_episodes, load_key_actions
-from eril.data.schema import DatasetError
+from eril.data.schema import DatasetError, write_shard_table
 
 
 @pytest.fixture()
@@ -40,7 +40,9 @@ def test_other_schema_version(copy):
 def test_missing_column(copy):
     path = first_shard(copy)
     table = pq.read_table(path)
-    pq.write_table(table.drop(["action_work"]), path)
+    # rewritten through the manifest-aware writer (as `eril filter` does): the checksum agrees,
+    # the column check is what fails
+    write_shard_table(copy, path, table.drop(["action_work"]))
     with pytest.raises(DatasetError, match=r"lacks the columns \['action_work'\]"):
         load_key_actions(copy)
 

@@ -9,7 +9,7 @@ import pytest
 from eril.data.collect import CollectConfig, collect
 from eril.data.dataset import load_key_actions
 from eril.data.filtering import FilterConfig, atypical_mask, filter_dataset
-from eril.data.schema import DatasetError
+from eril.data.schema import DatasetError, write_shard_table
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,7 @@ def plant_outliers(root, rows_per_shard=1):
         idx = np.argsort(table["arm_motion"].to_numpy())[:rows_per_shard]  # small motions
         work[idx] = work[idx] * 5.0 + 60.0
         table = table.set_column(table.column_names.index("action_work"), "action_work", pa.array(work))
-        pq.write_table(table, path)
+        write_shard_table(root, path, table)  # keeps the shard manifest in agreement (loaders verify it)
         for i in idx:
             planted.append((int(table["episode"][int(i)].as_py()), int(table["k"][int(i)].as_py())))
     return planted
