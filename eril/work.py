@@ -7,12 +7,26 @@
 tau is the whole motor torque on each joint (gravity support included), paired with the
 joint displacement of the same physics step. One implementation in numpy (the simulator's
 meter) and one in torch (batched, for learning code); tests hold them equal.
+
+The simulator meters tau = MuJoCo's ``qfrc_actuator`` (PD + gravity support, what the motor
+commands). That is the torque *before* the implicit integrator's damping correction: with
+``implicitfast`` the velocity-dependent part of the actuator force is integrated implicitly,
+so the torque that acts over the step differs from ``qfrc_actuator`` by up to about 1.9 Nm per
+step, which changes an episode's work by 0.1-0.4 %. Collected labels and evaluation use the
+same meter, so comparisons between policies are unaffected.
+
+torch is imported inside the torch functions only: collection workers use the numpy meter
+and must not pay for loading torch.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
 
 
 def step_work(tau: np.ndarray, q: np.ndarray) -> np.ndarray:

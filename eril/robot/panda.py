@@ -60,6 +60,7 @@ HAND_COM = np.array([-0.01, 0.0, 0.03])
 HAND_DIAG_INERTIA = np.array([0.001, 0.0025, 0.0017])
 FINGER_MASS = 0.015
 FINGER_DIAG_INERTIA = np.array([2.375e-6, 2.375e-6, 7.5e-7])
+FINGER_COM = np.zeros(3)  # m, in the finger frame (Gaz et al. / Menagerie): at the finger body's origin
 
 # Limits (Franka documentation).
 Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
@@ -262,6 +263,9 @@ def add_panda(
     for name, joint_name, sign in (("left_finger", FINGER_JOINTS[0], 1.0), ("right_finger", FINGER_JOINTS[1], -1.0)):
         finger = hand.add_body(name=name, pos=[0, 0, FINGER_OFFSET])
         finger.mass = FINGER_MASS
+        # Explicit: an MjsBody left without ipos had its centre of mass put at the body offset
+        # once more by the compiler (0.0584 m too far along the hand axis).
+        finger.ipos = FINGER_COM
         finger.inertia = FINGER_DIAG_INERTIA
         finger.explicitinertial = True
         finger.gravcomp = 1.0 if gravity_compensation else 0.0

@@ -59,3 +59,35 @@ def test_torque_limits_are_enforced(model):
         peak = np.maximum(peak, np.abs(data.qfrc_actuator[:7]))
     assert np.all(peak <= panda.TAU_MAX + 1e-9)
     assert np.all(peak >= panda.TAU_MAX - 1e-6)  # every joint saturated at its limit
+
+
+def test_hand_and_fingers_centre_of_mass_is_the_reference(model):
+    # Reference (/work/shared/reference/panda.md, Gaz et al. 2019): hand 0.73 kg with its COM at
+    # (-0.01, 0, 0.03) m in the hand frame; each finger 0.015 kg with its COM at its own origin,
+    # which sits 0.0584 m along the hand's z axis and slides along +-y by the finger opening.
+    # Numbers written out here, not taken from the module, so that a wrong constant fails.
+    hand_mass, hand_com = 0.73, np.array([-0.01, 0.0, 0.03])
+    finger_mass, finger_z = 0.015, 0.0584
+    data = mujoco.MjData(model)
+    hand = model.body("hand").id
+    finger_qpos = [model.jnt_qposadr[model.joint(n).id] for n in panda.FINGER_JOINTS]
+    rng = np.random.default_rng(1)
+    for opening in (0.0, 0.013, 0.04):
+        data.qpos[:7] = rng.uniform(panda.Q_MIN, panda.Q_MAX)
+        data.qpos[finger_qpos] = opening
+        mujoco.mj_forward(model, data)
+        local = (
+            hand_mass * hand_com
+            + finger_mass * np.array([0.0, opening, finger_z])
+            + finger_mass * np.array([0.0, -opening, finger_z])
+        ) / (hand_mass + 2 * finger_mass)
+        expected = data.xpos[hand] + data.xmat[hand].reshape(3, 3) @ local
+        # subtree_com of the hand: hand + both fingers (before the fix, 2.3 mm off along the hand axis)
+        np.testing.assert_allclose(data.subtree_com[hand], expected, atol=1e-12)
+        for name, sign in (("left_finger", 1.0), ("right_finger", -1.0)):
+            finger = model.body(name).id
+            np.testing.assert_allclose(
+                data.xipos[finger],
+                data.xpos[hand] + data.xmat[hand].reshape(3, 3) @ np.array([0.0, sign * opening, finger_z]),
+                atol=1e-12,
+            )
