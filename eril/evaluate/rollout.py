@@ -5,12 +5,22 @@ ends on success, on an invalid action, or after 25 key actions. Work[J] is the t
 E (Eq. 2: the sum of the metered work of every key action), averaged over SUCCESSFUL episodes
 only, as in the paper.
 
-Evaluation seeds come from (seed, task, episode) through a different seed sequence than the
-training demos, so no evaluation scene is a training scene. Episodes are split into units of
+Evaluation seeds come from (seed, task name, episode) through a different seed sequence than
+the training demos, so no evaluation scene is a training scene. They do not depend on the
+policy: every policy evaluated with the same ``seed`` meets the same scenes and variations,
+which is what makes paired comparisons (:mod:`eril.evaluate.compare`) possible; each record
+carries ``initial_state_sha256``, a digest of the scene at reset, to check it. The task enters
+the seed through a stable hash of its NAME (not its place in the registry), so adding a task
+reseeds no other. Episodes are split into units of
 a few episodes of one task; any number of worker processes gives the same results. With
 ``out`` each finished unit is written atomically (temporary file + rename) to
 ``out/episodes/<task>/unit-<a>-<b>.json``, and a rerun skips finished units, so an
-interrupted evaluation resumes where it stopped.
+interrupted evaluation resumes where it stopped. A unit read back must hold exactly the
+episodes its name says, written by the same settings, or it is refused with its path.
+
+Per-task summaries carry 95 % intervals (:mod:`eril.evaluate.stats`): ``pc_success_ci``
+(Wilson) and ``avg_work_J_ci`` (bootstrap over the successful episodes); a task without a
+success has ``avg_work_J`` and ``avg_work_J_ci`` None.
 """
 
 from __future__ import annotations
@@ -20,8 +30,9 @@ import json
 import multiprocessing as mp
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -29,10 +40,11 @@ from tqdm import tqdm
 
 import eril
 from eril.errors import ErilError
+from eril.evaluate import stats
 from eril.policy.base import KeyframePolicy
 from eril.policy.checkpoint import load_policy
 from eril.tasks.env import TaskEnv
-from eril.tasks.registry import TASK_NAMES, task_class
+from eril.tasks.registry import task_class
 
 EVAL_STREAM = 0xE7A1  # the extra seed-sequence word that separates evaluation from training seeds
 REPEAT_STRIDE = 1000  # repeat r evaluates with seed + 1000 r: fresh episodes per repeat
@@ -43,9 +55,16 @@ class EvaluationError(ErilError):
     """An evaluation that cannot run: no checkpoint for a task, or an ``out`` made otherwise."""
 
 
+def task_word(task: str) -> int:
+    """A stable 32-bit word from the task's name (SHA-256; Python's ``hash`` is salted per process)."""
+    return int.from_bytes(hashlib.sha256(task.encode()).digest()[:4], "little")
+
+
 def eval_seed(seed: int, task: str, episode: int) -> int:
-    """The scene seed of evaluation episode ``episode`` (never one of the training demos' seeds)."""
-    return int(np.random.SeedSequence([seed, TASK_NAMES.index(task), episode, EVAL_STREAM]).generate_state(1)[0])
+    """The scene seed of evaluation episode ``episode`` (never one of the training demos' seeds).
+
+    Depends on the task's name, not on its index in the registry, and not on the policy."""
+    return int(np.random.SeedSequence([seed, task_word(task), episode, EVAL_STREAM]).generate_state(1)[0])
 
 
 def eval_variation(task: str, scene_seed: int) -> int:
@@ -69,6 +88,24 @@ class EpisodeResult:
     invalid_action: str | None
     wall_s: float
     work_per_key_action: list[float] = field(default_factory=list)  # [J]
+    # SHA-256 of the scene at reset (physics state + low-dimensional observation): two policies
+    # evaluated on the same seed must show the same digest. "" in records written before it.
+    initial_state_sha256: str = ""
+
+
+def initial_state_digest(env: TaskEnv, obs: dict) -> str:
+    """Digest of what a policy meets at reset: the whole physics state (qpos, qvel) and the
+    low-dimensional observation. Camera images are left out: they depend on the cameras a
+    policy declares, the scene they show does not."""
+    h = hashlib.sha256()
+    for array in (env.sim.data.qpos, env.sim.data.qvel):
+        h.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    for key in sorted(obs):
+        value = np.asarray(obs[key])
+        if value.dtype != np.uint8 and not key.endswith("_depth"):
+            h.update(key.encode())
+            h.update(np.ascontiguousarray(value, dtype=np.float64).tobytes())
+    return h.hexdigest()
 
 
 def run_episode(
@@ -85,6 +122,7 @@ def run_episode(
     variation = eval_variation(task, scene_seed)
     policy.reset()
     obs, _ = env.reset(seed=scene_seed, options={"variation": variation})
+    digest = initial_state_digest(env, obs)
     works: list[float] = []
     success, n_steps, invalid = False, 0, None
     done = False
@@ -108,6 +146,7 @@ def run_episode(
         invalid_action=invalid,
         wall_s=time.perf_counter() - start,
         work_per_key_action=works,
+        initial_state_sha256=digest,
     )
 
 
@@ -130,12 +169,21 @@ def _with_video(env: TaskEnv, path: Path, rollout):
 
 
 # ------------------------------------------------------------------ summaries
+def _ci(estimate: stats.Estimate | None) -> list[float] | None:
+    """[lo, hi] of a 95 % interval; None without one (no episode, or a single one)."""
+    if estimate is None or not (np.isfinite(estimate.lo) and np.isfinite(estimate.hi)):
+        return None
+    return [estimate.lo, estimate.hi]
+
+
 def _task_summary(results: list[EpisodeResult]) -> dict:
     works = [r.work_J for r in results if r.success]
     n_success = len(works)
     return {
         "pc_success": 100.0 * n_success / len(results),
+        "pc_success_ci": _ci(stats.wilson(n_success, len(results))),  # 95 %, Wilson [%]
         "avg_work_J": float(np.mean(works)) if works else None,  # successful episodes only
+        "avg_work_J_ci": _ci(stats.mean_interval(works)),  # 95 %, bootstrap [J]; None without success
         "std_work_J": float(np.std(works)) if works else None,
         "n_episodes": len(results),
         "n_success": n_success,
@@ -151,9 +199,15 @@ def summarize(results: list[EpisodeResult]) -> dict:
         by_task.setdefault(r.task, []).append(r)
     per_task = {task: _task_summary(rs) for task, rs in by_task.items()}
     worked = {t: s["avg_work_J"] for t, s in per_task.items() if s["avg_work_J"] is not None}
+    success = stats.task_average({t: [r.success for r in rs] for t, rs in by_task.items()}, scale=100.0)
+    work = stats.task_average({t: [r.work_J for r in rs if r.success] for t, rs in by_task.items()})
     aggregated = {
         "pc_success": float(np.mean([s["pc_success"] for s in per_task.values()])) if per_task else None,
+        "pc_success_ci": _ci(success),  # 95 %, bootstrap stratified by task
+        "pc_success_tasks": list(per_task),  # the tasks the average covers
         "avg_work_J": float(np.mean(list(worked.values()))) if worked else None,
+        "avg_work_J_ci": _ci(work),
+        "avg_work_J_tasks": list(worked),  # the tasks with at least one success
         "tasks_without_success": [t for t in per_task if t not in worked],  # left out of avg_work_J
         "n_tasks": len(per_task),
         "n_episodes": len(results),
@@ -162,25 +216,39 @@ def summarize(results: list[EpisodeResult]) -> dict:
     return {"per_task": per_task, "aggregated": aggregated}
 
 
+def _with_ci(value: float | None, ci: list[float] | None) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.1f}" if ci is None else f"{value:.1f} [{ci[0]:.1f}, {ci[1]:.1f}]"
+
+
 def markdown_table(summary: dict) -> str:
-    """task | success % | work [J] (successful episodes) | key actions | invalid."""
-
-    def work(s: dict) -> str:
-        return "-" if s["avg_work_J"] is None else f"{s['avg_work_J']:.1f}"
-
+    """task | success % [95 % CI] | work [J] [95 % CI] (successful episodes) | key actions | invalid."""
     lines = [
-        "| task | success % | work [J] (successful episodes) | key actions | invalid |",
-        "|---|---:|---:|---:|---:|",
+        "| task | episodes | success % [95 % CI] | work [J] [95 % CI] (successful episodes) | key actions | invalid |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for task, s in summary["per_task"].items():
         lines.append(
-            f"| {task} | {s['pc_success']:.1f} | {work(s)} | {s['avg_key_actions']:.1f} | {s['invalid_actions']} |"
+            f"| {task} | {s['n_episodes']} | {_with_ci(s['pc_success'], s.get('pc_success_ci'))} | "
+            f"{_with_ci(s['avg_work_J'], s.get('avg_work_J_ci'))} | {s['avg_key_actions']:.1f} | "
+            f"{s['invalid_actions']} |"
         )
     agg = summary["aggregated"]
     if agg["n_tasks"]:
         invalid = sum(s["invalid_actions"] for s in summary["per_task"].values())
         keys = np.mean([s["avg_key_actions"] for s in summary["per_task"].values()])
-        lines.append(f"| **mean** | {agg['pc_success']:.1f} | {work(agg)} | {keys:.1f} | {invalid} |")
+        lines.append(
+            f"| **mean** | {agg['n_episodes']} | {_with_ci(agg['pc_success'], agg.get('pc_success_ci'))} | "
+            f"{_with_ci(agg['avg_work_J'], agg.get('avg_work_J_ci'))} | {keys:.1f} | {invalid} |"
+        )
+        note = f"\nSuccess: mean over {agg['n_tasks']} tasks. "
+        if agg["tasks_without_success"]:
+            note += (
+                f"Work: mean over the {len(agg['avg_work_J_tasks'])} tasks with a success "
+                f"(left out: {', '.join(agg['tasks_without_success'])}). "
+            )
+        lines.append(note + "Intervals: 95 %, Wilson per task, bootstrap otherwise.")
     return "\n".join(lines) + "\n"
 
 
@@ -205,7 +273,6 @@ def _write_json_atomic(data: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
-_ENVS: dict[str, TaskEnv] = {}
 _POLICIES: dict[tuple[Path, str], KeyframePolicy] = {}  # by (directory, weights digest)
 
 
@@ -213,36 +280,85 @@ def _worker_init() -> None:
     torch.set_num_threads(1)  # one rollout per process; threads would only contend
 
 
-def run_unit(job: tuple) -> tuple[str, int, int, list[dict]]:
-    """Roll out episodes [start, end) of one task; returns (task, start, end, records).
+class UnitJob(NamedTuple):
+    """One work unit: episodes [start, end) of one task, rolled out by one worker."""
 
-    ``job`` = (policy_dir, digest, task, start, end, seed[, video_dir, videos]): the first
-    ``videos`` episodes of the task are recorded into ``video_dir/<task>/``.
-    """
-    policy_dir, digest, task, start, end, seed = job[:6]
-    video_dir, videos = (job[6], job[7]) if len(job) > 6 else (None, 0)
-    directory = Path(policy_dir) / task
-    policy = _POLICIES.get((directory, digest))
+    policy_dir: str  # directory with <task>/config.json + model.safetensors
+    digest: str  # SHA-256 of the task's weights (the policy cache key)
+    task: str
+    start: int
+    end: int
+    seed: int  # evaluation seed (with the repeat offset)
+    video_dir: str | None = None  # record the first ``videos`` episodes into video_dir/<task>/
+    videos: int = 0
+
+
+_ENVS: dict[tuple[str, tuple[str, ...]], TaskEnv] = {}
+
+
+def policy_cameras(policy: KeyframePolicy) -> tuple[str, ...]:
+    """The cameras a policy declares (``policy.cameras``; state policies declare none): the
+    environment renders only those."""
+    return tuple(getattr(policy, "cameras", ()) or ())
+
+
+def run_unit(job: UnitJob) -> tuple[str, int, int, list[dict]]:
+    """Roll out episodes [start, end) of one task; returns (task, start, end, records)."""
+    directory = Path(job.policy_dir) / job.task
+    policy = _POLICIES.get((directory, job.digest))
     if policy is None:
-        policy = _POLICIES[(directory, digest)] = load_policy(directory)[0]
-    env = _ENVS.get(task)
+        policy = _POLICIES[(directory, job.digest)] = load_policy(directory)[0]
+    cameras = policy_cameras(policy)
+    env = _ENVS.get((job.task, cameras))
     if env is None:
-        env = _ENVS[task] = TaskEnv(task)
+        env = _ENVS[(job.task, cameras)] = TaskEnv(job.task, cameras=cameras)
     records = []
-    for ep in range(start, end):
-        video = Path(video_dir) / task / f"episode_{ep:04d}.mp4" if video_dir and ep < videos else None
-        records.append(asdict(run_episode(env, policy, task, ep, seed, video)))
-    return task, start, end, records
+    for ep in range(job.start, job.end):
+        video = Path(job.video_dir) / job.task / f"episode_{ep:04d}.mp4" if job.video_dir and ep < job.videos else None
+        records.append(asdict(run_episode(env, policy, job.task, ep, job.seed, video)))
+    return job.task, job.start, job.end, records
 
 
-def _load_unit(path: Path, settings: dict) -> list[dict]:
-    data = json.loads(path.read_text())
+_RECORD_FIELDS = {f.name for f in fields(EpisodeResult)}
+_REQUIRED_FIELDS = {
+    f.name for f in fields(EpisodeResult) if f.name not in ("work_per_key_action", "initial_state_sha256")
+}
+
+
+def _load_unit(path: Path, settings: dict, task: str, start: int, end: int) -> list[dict]:
+    """A finished unit's records, verified: readable JSON of these settings holding exactly
+    episodes [start, end) of ``task``. Anything else is one EvaluationError naming the file."""
+    fix = f"delete {path} and rerun the same command to roll its episodes out again"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise EvaluationError(f"{path} is not a readable evaluation unit ({exc}); {fix}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
+        raise EvaluationError(f"{path} is not an evaluation unit (no 'episodes' list); {fix}")
     if data.get("settings") != settings:
         raise EvaluationError(
             f"{path} was written by another evaluation ({data.get('settings')}, now {settings}); "
             f"evaluate into another --out, or delete {path.parent.parent} to start over"
         )
-    return data["episodes"]
+    episodes = data["episodes"]
+    found = [r.get("episode") if isinstance(r, dict) else None for r in episodes]
+    if found != list(range(start, end)):
+        raise EvaluationError(
+            f"{path} holds {len(episodes)} episode records ({_ranges(found)}), its name says episodes "
+            f"{start}..{end - 1} ({end - start}); {fix}"
+        )
+    for r in episodes:
+        missing = _REQUIRED_FIELDS - set(r)
+        if missing or r.get("task") != task or set(r) - _RECORD_FIELDS:
+            raise EvaluationError(
+                f"{path}: episode {r.get('episode')} is not a record of {task} ({sorted(missing)} missing); {fix}"
+            )
+    return episodes
+
+
+def _ranges(values: list) -> str:
+    shown = ", ".join(str(v) for v in values[:6])
+    return f"episodes {shown}{', ...' if len(values) > 6 else ''}"
 
 
 def evaluate(
@@ -280,14 +396,14 @@ def evaluate(
     for task, a, b in units:
         path = unit_path(root, task, a, b) if root is not None else None
         if path is not None and path.exists():
-            records[(task, a)] = _load_unit(path, settings[task])
+            records[(task, a)] = _load_unit(path, settings[task], task, a, b)
         else:
             video_dir = str(root / "videos") if root is not None and videos > 0 else None
             pending.append(
-                (str(policy_dir), settings[task]["checkpoint_sha256"], task, a, b, run_seed, video_dir, videos)
+                UnitJob(str(policy_dir), settings[task]["checkpoint_sha256"], task, a, b, run_seed, video_dir, videos)
             )
     total = sum(b - a for _, a, b in units)
-    done = total - sum(job[4] - job[3] for job in pending)
+    done = total - sum(job.end - job.start for job in pending)
 
     start_time = time.perf_counter()
     with tqdm(total=total, initial=done, unit="episode", desc="evaluate", dynamic_ncols=True) as bar:

@@ -1,6 +1,7 @@
 """Evaluation rollouts on push_buttons with a real behaviour-cloned policy checkpoint."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ import pytest
 from eril.data.collect import episode_seed
 from eril.errors import ErilError
 from eril.evaluate import EpisodeResult, EvaluationError, eval_seed, evaluate, run_episode, summarize
-from eril.evaluate.rollout import REPEAT_STRIDE, eval_variation, unit_path
+from eril.evaluate.rollout import REPEAT_STRIDE, eval_variation, markdown_table, unit_path
 from eril.policy.checkpoint import PolicyCheckpointError
 from eril.tasks import TASK_NAMES
 from eril.tasks.env import TaskEnv
@@ -17,25 +18,32 @@ TASK = "push_buttons"
 
 
 @pytest.fixture(scope="module")
-def policy_dir(tmp_path_factory):
-    """policy_dir/push_buttons/: a state-MLP policy behaviour-cloned on 12 real demos."""
+def demos(tmp_path_factory):
+    """12 real push_buttons demos."""
     from eril.data.collect import CollectConfig, collect
-    from eril.data.dataset import load_key_actions
-    from eril.policy.checkpoint import save_policy
-    from eril.policy.train import BCConfig, train_policy
-    from eril.tasks.registry import make_task
 
     root = tmp_path_factory.mktemp("eval")
     collect(CollectConfig(tasks=[TASK], demos=12, out=str(root / "ds"), shard_size=6), command="test")
-    names = make_task(TASK).low_dim_names()
-    anchors = [
-        [i, i + 1, i + 2] for i in range(len(names) - 2) if [n[-2:] for n in names[i : i + 3]] == [".x", ".y", ".z"]
-    ]
-    policy, _ = train_policy(
-        load_key_actions(root / "ds"), num_variations=50, config=BCConfig(max_epochs=300), anchors=anchors
-    )
-    save_policy(policy, root / "policies" / TASK)
-    return root / "policies"
+    return root
+
+
+def train(demos, name: str, **bc) -> "Path":
+    """demos/<name>/push_buttons/: the default policy behaviour-cloned on the 12 demos."""
+    from eril.data.dataset import load_key_actions
+    from eril.data.schema import read_info
+    from eril.policy.run import train_task_policy
+    from eril.policy.train import BCConfig
+
+    frame = load_key_actions(demos / "ds")
+    info = read_info(demos / "ds")
+    train_task_policy(frame, info["tasks"][TASK], TASK, demos / name / TASK, BCConfig(**bc))
+    return demos / name
+
+
+@pytest.fixture(scope="module")
+def policy_dir(demos):
+    """policy_dir/push_buttons/: a policy behaviour-cloned on 12 real demos."""
+    return train(demos, "policies", max_epochs=300)
 
 
 @pytest.fixture(scope="module")
@@ -79,6 +87,18 @@ def test_eval_seeds_differ_from_training_seeds():
     assert not repeated & {eval_seed(0, TASK, e) for e in range(200)}
 
 
+def test_eval_seeds_come_from_the_task_name_not_its_place_in_the_registry(monkeypatch):
+    import eril.tasks.registry as registry
+
+    before = {t: eval_seed(0, t, 7) for t in TASK_NAMES}
+    # a 13th task inserted at the front must reseed no other task
+    monkeypatch.setattr(registry, "TASK_NAMES", ["a_new_task", *TASK_NAMES])
+    assert {t: eval_seed(0, t, 7) for t in TASK_NAMES} == before
+    assert eval_seed(0, "a_new_task", 7) not in before.values()
+    # pinned: changing the derivation would silently change every published evaluation
+    assert eval_seed(0, "push_buttons", 0) == 3408963683
+
+
 def test_variations_are_drawn_at_random_and_in_range():
     variations = [eval_variation(TASK, eval_seed(0, TASK, e)) for e in range(200)]
     assert min(variations) >= 0 and max(variations) < 50
@@ -109,7 +129,57 @@ def test_work_is_averaged_over_successful_episodes_only():
     assert agg["n_episodes"] == 6 and agg["n_success"] == 3
 
 
+def test_summaries_carry_intervals_and_the_tasks_they_cover():
+    results = [result("a", True, 100.0), result("a", False, 10.0), result("c", False, 300.0)]
+    summary = summarize(results)
+    a, c = summary["per_task"]["a"], summary["per_task"]["c"]
+    assert a["pc_success_ci"] == pytest.approx([9.45, 90.55], abs=0.01)  # Wilson, 1 of 2
+    assert a["avg_work_J"] == 100.0 and a["avg_work_J_ci"] is None  # one success: no interval
+    assert c["pc_success"] == 0.0 and c["pc_success_ci"][0] == 0.0 and c["pc_success_ci"][1] > 50
+    assert c["avg_work_J"] is None and c["avg_work_J_ci"] is None
+    agg = summary["aggregated"]
+    assert agg["pc_success_tasks"] == ["a", "c"] and agg["avg_work_J_tasks"] == ["a"]
+    assert agg["pc_success_ci"][0] <= agg["pc_success"] <= agg["pc_success_ci"][1]
+    table = markdown_table(summary)
+    assert "| c | 1 | 0.0 [0.0, 79.3] | - |" in table and "left out: c" in table
+
+
+class NaNPolicy:
+    """Proposes NaN targets: every episode ends at its first key action, never a success."""
+
+    def reset(self) -> None:
+        pass
+
+    def select_action(self, observation, variation, k):
+        return np.full(9, np.nan)
+
+
 # ------------------------------------------------------------------ rollouts
+def test_a_policy_that_never_succeeds_gets_0_with_an_interval_and_no_work():
+    env = TaskEnv(TASK)
+    try:
+        results = [run_episode(env, NaNPolicy(), TASK, episode=e, seed=0) for e in range(4)]
+    finally:
+        env.close()
+    assert all(not r.success and r.invalid_action for r in results)
+    s = summarize(results)["per_task"][TASK]
+    assert s["pc_success"] == 0.0 and s["pc_success_ci"] == pytest.approx([0.0, 48.99], abs=0.01)
+    assert s["avg_work_J"] is None and s["avg_work_J_ci"] is None and s["invalid_actions"] == 4
+
+
+def test_two_policies_meet_identical_initial_states(demos, evaluated):
+    info_a, _ = evaluated
+    other = train(demos, "policies_b", max_epochs=40, seed=1)  # another, worse policy
+    info_b = evaluate(other, [TASK], episodes=6, seed=0, unit_size=3)
+    a, b = info_a["per_episode"], info_b["per_episode"]
+    assert info_a["config"]["checkpoint_sha256"] != info_b["config"]["checkpoint_sha256"]
+    for ra, rb in zip(a, b, strict=True):
+        assert (ra["episode"], ra["seed"], ra["variation"]) == (rb["episode"], rb["seed"], rb["variation"])
+        assert len(ra["initial_state_sha256"]) == 64 and ra["initial_state_sha256"] == rb["initial_state_sha256"]
+    assert len({r["initial_state_sha256"] for r in a}) == 6  # and every episode is another scene
+    assert [r["work_per_key_action"] for r in a] != [r["work_per_key_action"] for r in b]  # different policies
+
+
 def test_an_episode_records_success_and_work():
     env = TaskEnv(TASK)
     try:
@@ -134,6 +204,7 @@ def test_evaluate_writes_eval_info_and_table(evaluated):
     task = info["per_task"][TASK]
     successes = [r["work_J"] for r in records if r["success"]]
     assert task["n_success"] == len(successes) and task["pc_success"] == pytest.approx(100 * len(successes) / 6)
+    assert task["pc_success_ci"][0] <= task["pc_success"] <= task["pc_success_ci"][1]
     assert task["avg_work_J"] == (pytest.approx(np.mean(successes)) if successes else None)
     assert info["config"]["episodes"] == 6 and info["config"]["eril_version"]
     assert TASK in (out / "table.md").read_text()
@@ -168,6 +239,36 @@ def test_resume_skips_finished_units(policy_dir, evaluated, tmp_path):
 
     with pytest.raises(EvaluationError, match="another evaluation"):  # other seeds, same --out
         evaluate(policy_dir, [TASK], episodes=6, seed=1, out=copy, unit_size=2)
+
+
+def test_a_unit_holding_other_episodes_than_its_name_is_refused(policy_dir, evaluated, tmp_path, capsys):
+    _, out = evaluated
+    copy = tmp_path / "out"
+    for unit in (0, 2, 4):
+        dst = unit_path(copy, TASK, unit, unit + 2)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_text(unit_path(out, TASK, unit, unit + 2).read_text())
+    bad = unit_path(copy, TASK, 2, 4)
+    data = json.loads(bad.read_text())
+    data["episodes"] = [dict(data["episodes"][0], episode=2 + i) for i in range(17)]  # 17 records for 2 episodes
+    bad.write_text(json.dumps(data))
+    with pytest.raises(EvaluationError, match=f"{bad}.*holds 17 episode records.*2..3") as err:
+        evaluate(policy_dir, [TASK], episodes=6, seed=0, out=copy, unit_size=2)
+    assert "delete" in str(err.value)
+    bad.write_text('{"settings": {"seed": 0}, "episo')  # truncated by a crash
+    with pytest.raises(EvaluationError, match="not a readable evaluation unit"):
+        evaluate(policy_dir, [TASK], episodes=6, seed=0, out=copy, unit_size=2)
+    # from the command line: one line naming the file, no traceback
+    from eril.cli import main
+
+    cli_out = tmp_path / "cli"
+    corrupt = unit_path(cli_out, TASK, 0, 5)  # the CLI evaluates in units of 5
+    corrupt.parent.mkdir(parents=True)
+    corrupt.write_text("{not json")
+    args = ["evaluate", "--policy", str(policy_dir), "--tasks", TASK, "--episodes", "5", "--out", str(cli_out)]
+    assert main(args) == 2
+    err_lines = capsys.readouterr().err.strip().splitlines()
+    assert len(err_lines) == 1 and str(corrupt) in err_lines[0] and "not a readable evaluation unit" in err_lines[0]
 
 
 def test_repeats_use_fresh_episodes(policy_dir, evaluated):
