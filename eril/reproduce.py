@@ -1,12 +1,46 @@
 """``eril reproduce``: the whole paper from nothing, into one report directory.
 
 collect -> filter -> predictors (filtered, unfiltered, with policy features) -> behaviour
-cloning (the pretrained baseline) -> energy-regularised fine-tuning (lambda sweep, unfiltered
-and internal-features ablations) -> evaluation (baseline and every fine-tuned variant, repeats
-on fresh seeds) -> the paper's tables and plots.
+cloning (the pretrained baseline, several training seeds) -> energy-regularised fine-tuning
+(the main comparisons per training seed; the lambda sweep and ablations on seed 0) ->
+data efficiency (the baseline on the first 10 / 25 / 50 / 100 demos) -> evaluation -> the
+paper's tables with 95 % intervals, paired comparisons, plots.
 
-Every stage writes into ``OUT`` and skips what is already there, so an interrupted run
-continues where it stopped when the same command is given again.
+Every stage writes into ``OUT`` (paths from :mod:`eril.layout`) and skips what is already
+there, so an interrupted run continues where it stopped when the same command is given again.
+
+Evaluation protocol, and why these settings
+-------------------------------------------
+Paired: every variant is evaluated on the same scenes. Training seed ``s`` of every variant is
+evaluated with ``repeat = s`` (scene seeds ``seed + 1000 s``), so seed s of the baseline, of
+lambda = 0 and of each fine-tuned variant meet the same scenes, and different training seeds
+meet different scenes (more distinct scenes per task for the same number of rollouts). The
+lambda sweep and the ablations (one training seed, fewer episodes) use the first episodes of
+seed 0's scenes, so they are paired with seed 0 of the main variants.
+
+The main comparisons (baseline, lambda = 0, the main lambda with each fine-tuning
+formulation) have ``train_seeds`` = 3 seeds x ``eval_episodes`` = 34 episodes = 102 episodes
+per task and variant. The 95 % half-width of the 12-task average success from evaluation
+noise alone is 1.96 sqrt(sum_t p_t (1 - p_t) / n) / 12: at n = 102 it is 1.6 points when
+every task succeeds 90 % of the time (the baseline issue's target) and 2.8 points at 50 %;
+training-seed noise adds to it (the hierarchical bootstrap of :mod:`eril.evaluate.stats`
+includes it).
+
+Measured throughput (2 workers on this 2-core machine, shared with other jobs, load 2-4; a
+behaviour-cloned state-MLP baseline trained on /work/data/d50, 10 episodes x 12 tasks): 120
+episodes in 86.6 s = 83 episodes/min. Per worker a successful episode took 0.17-0.7 s (0.35 s
+typical), a failed one 1.0-2.5 s (it runs to 25 key actions or to an invalid action), so the
+rate depends on the policy: 30 % success gives ~85 episodes/min, 90 % success (the new
+baseline's target) ~240/min.
+
+Full run: 6 main variants x 3 seeds x 34 x 12 = 7,344 episodes, the sweep (4 more lambdas)
+and 2 ablations x 20 x 12 = 1,440, data efficiency (10, 25, 50 demos; 100 is the baseline's
+seed 0) 3 x 20 x 12 = 720: 9,504 episodes, 40 min at 240/min (a 90 % baseline), about 115 min
+at 83/min (the old 30 % state MLP, which then exceeds the 2-hour budget with collection and
+training: run it with fewer ``eval_episodes``). Collection (100 demos + counterfactuals) and
+training take the rest. Quick run: 1 training seed, 4 episodes x 12 tasks per main variant,
+2 for the sweep and ablations, the data-efficiency points 10 and 20 demos at 2 episodes: 384
+episodes, 2-5 min; its figures are a smoke test, and the report says so.
 """
 
 from __future__ import annotations
@@ -14,15 +48,18 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
+from eril import layout
 from eril.data.collect import CollectConfig, collect
 from eril.data.dataset import load_key_actions
 from eril.data.filtering import filter_dataset
 from eril.data.schema import read_info
+from eril.errors import ErilError
 from eril.finetune.finetune import FinetuneConfig
 from eril.finetune.run import finetune_task
+from eril.layout import RunLayout
 from eril.policy.checkpoint import load_policy
 from eril.policy.data import policy_batch
 from eril.policy.run import train_task_policy
@@ -32,34 +69,60 @@ from eril.predictor.train import PredictorConfig, task_rows
 from eril.tasks.registry import TASK_NAMES
 
 
+def _has_field(cls, name: str) -> bool:
+    return any(f.name == name for f in fields(cls))
+
+
 @dataclass
 class ReproduceConfig:
     out: str = "runs/reproduce"
     quick: bool = False
     tasks: list[str] = field(default_factory=lambda: list(TASK_NAMES))
     demos: int = 100  # per task, as the paper
-    eval_episodes: int = 25  # per task, RLBench's protocol
-    repeats: int = 3  # evaluation repeats of the main comparison (mean +- std)
+    # Main comparisons: episodes per task and training seed (x train_seeds = 102 per task).
+    eval_episodes: int = 34
+    train_seeds: int = 3  # baseline, lambda = 0, main lambda and every formulation: seeds 0..S-1
+    side_episodes: int = 20  # lambda sweep and ablations (training seed 0 only)
     # 0 = fine-tuning without the energy term: the control that separates the energy term's
     # effect from that of fine-tuning itself.
     lambdas: list[float] = field(default_factory=lambda: [0.0, 5.0, 7.0, 10.0, 50.0, 200.0])
     main_lambda: float = 10.0
+    formulations: list[str] = field(default_factory=lambda: list(layout.FORMULATIONS))
+    policy: str | None = None  # registered policy name; None = BCConfig's default
+    counterfactuals: int = 8  # perturbed executions per demo key action (if collection has them)
+    data_efficiency: list[int] = field(default_factory=lambda: [10, 25, 50, 100])  # demos per task
+    data_efficiency_episodes: int = 20
     workers: int = 2
     seed: int = 0
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     bc: BCConfig = field(default_factory=BCConfig)
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
 
+    def __post_init__(self) -> None:
+        for name in ("demos", "eval_episodes", "train_seeds", "side_episodes", "workers"):
+            if getattr(self, name) < 1:
+                raise ErilError(f"reproduce: {name} must be at least 1, got {getattr(self, name)}")
+        unknown = [f for f in self.formulations if f not in layout.FORMULATIONS]
+        if unknown:
+            raise ErilError(f"reproduce: unknown formulations {unknown}; known: {list(layout.FORMULATIONS)}")
+
     @staticmethod
-    def quick_config(out: str = "runs/reproduce-quick", workers: int = 2, seed: int = 0) -> ReproduceConfig:
-        """Small enough for 10 minutes on 2 cores: every stage runs, on less data."""
+    def quick_config(
+        out: str = "runs/reproduce-quick", workers: int = 2, seed: int = 0, policy: str | None = None
+    ) -> ReproduceConfig:
+        """Small enough for 10 minutes on 2 cores: every stage runs, on less data (a smoke test)."""
         return ReproduceConfig(
             out=out,
             quick=True,
             demos=20,
-            eval_episodes=5,
-            repeats=1,
-            lambdas=[0.0, 5.0, 10.0],
+            eval_episodes=4,
+            train_seeds=1,
+            side_episodes=2,
+            lambdas=[0.0, 10.0],
+            policy=policy,
+            counterfactuals=2,
+            data_efficiency=[10, 20],
+            data_efficiency_episodes=2,
             workers=workers,
             seed=seed,
             predictor=PredictorConfig(max_epochs=600, patience=150),
@@ -67,58 +130,139 @@ class ReproduceConfig:
             finetune=FinetuneConfig(max_epochs=60, patience=20),
         )
 
+    def bc_config(self, train_seed: int) -> BCConfig:
+        """BCConfig of training seed ``train_seed`` (0..train_seeds-1), with the chosen policy."""
+        bc = replace(self.bc, seed=self.seed + train_seed)
+        if self.policy is not None:
+            if not _has_field(BCConfig, "policy"):
+                raise ErilError("this eril's behaviour cloning has one built-in policy: leave out --policy")
+            bc = replace(bc, policy=self.policy)
+        return bc
 
-def variants(config: ReproduceConfig) -> dict[str, dict]:
-    """Policy variants to build and evaluate: name -> how."""
-    out = {"baseline": {"kind": "baseline"}}
+
+@dataclass(frozen=True)
+class Variant:
+    """One fine-tuned policy family: ``name`` (eril.layout), how it is fine-tuned, which seeds."""
+
+    name: str
+    lam: float
+    predictor: str  # predictor kind: filtered | unfiltered | internal
+    formulation: str
+    seeds: tuple[int, ...]  # training seeds (indices 0..S-1)
+    episodes: int  # evaluation episodes per task and seed
+    role: str  # main | sweep | ablation
+
+
+def variants(config: ReproduceConfig) -> dict[str, Variant]:
+    """Every policy variant to build and evaluate, baseline included: name -> Variant."""
+    main_seeds = tuple(range(config.train_seeds))
+    out = {layout.BASELINE: Variant(layout.BASELINE, 0.0, "", "", main_seeds, config.eval_episodes, "main")}
+
+    def add(v: Variant) -> None:
+        out.setdefault(v.name, v)
+
+    add(Variant(layout.lambda_variant(0.0), 0.0, "filtered", layout.FIXED, main_seeds, config.eval_episodes, "main"))
+    for formulation in config.formulations:
+        name = layout.formulation_variant(config.main_lambda, formulation)
+        add(Variant(name, config.main_lambda, "filtered", formulation, main_seeds, config.eval_episodes, "main"))
     for lam in config.lambdas:
-        out[f"lambda_{lam:g}"] = {"kind": "finetune", "lam": lam, "predictor": "filtered"}
-    out[f"lambda_{config.main_lambda:g}_unfiltered"] = {
-        "kind": "finetune",
-        "lam": config.main_lambda,
-        "predictor": "unfiltered",
-    }
-    out[f"lambda_{config.main_lambda:g}_internal"] = {
-        "kind": "finetune",
-        "lam": config.main_lambda,
-        "predictor": "internal",
-    }
+        add(Variant(layout.lambda_variant(lam), lam, "filtered", layout.FIXED, (0,), config.side_episodes, "sweep"))
+    lam = config.main_lambda
+    add(
+        Variant(layout.unfiltered_variant(lam), lam, "unfiltered", layout.FIXED, (0,), config.side_episodes, "ablation")
+    )
+    add(Variant(layout.internal_variant(lam), lam, "internal", layout.FIXED, (0,), config.side_episodes, "ablation"))
     return out
 
 
+def formulations_available() -> bool:
+    """Whether FinetuneConfig has the ``formulation`` field (other formulations than the paper's)."""
+    return _has_field(FinetuneConfig, "formulation")
+
+
+def finetune_config(config: ReproduceConfig, variant: Variant, train_seed: int) -> FinetuneConfig | None:
+    """The FinetuneConfig of one variant and training seed; None for a formulation this eril lacks."""
+    fconf = replace(config.finetune, lam=variant.lam, seed=config.seed + train_seed)
+    if formulations_available():
+        return replace(fconf, formulation=variant.formulation)
+    return fconf if variant.formulation == layout.FIXED else None
+
+
+def data_efficiency_points(config: ReproduceConfig) -> list[int]:
+    """Demos per task of the data-efficiency plot that this run's dataset can serve."""
+    return sorted({n for n in config.data_efficiency if 0 < n <= config.demos})
+
+
 def train_task(job: tuple[ReproduceConfig, str]) -> str:
-    """Every model of one task: predictors, the baseline policy, the fine-tuned variants."""
+    """Every model of one task: predictors, the baseline policies, the fine-tuned variants."""
     import torch
 
     config, task = job
     torch.set_num_threads(1)
-    root = Path(config.out)
-    dataset = root / "dataset"
-    info = read_info(dataset)
-    frame = load_key_actions(dataset, [task])
+    run = RunLayout(config.out)
+    info = read_info(run.dataset)
+    frame = load_key_actions(run.dataset, [task])
     rows = task_rows(frame, task)
-    predictors = root / "predictors"
     # 1. predictors on filtered and unfiltered data
-    for variant, filtered in (("filtered", True), ("unfiltered", False)):
+    for kind, filtered in (("filtered", True), ("unfiltered", False)):
         pconf = replace(config.predictor, filtered=filtered, seed=config.seed)
-        train_task_predictor(rows, [task], predictors / variant / task, pconf, f"{task} ({variant})")
-    # 2. the pretrained baseline: behaviour cloning
-    base = root / "policies" / "baseline" / task
-    train_task_policy(frame, info["tasks"][task], task, base, replace(config.bc, seed=config.seed))
-    # 3. the internal-features predictor: inputs extended with the baseline policy's hidden features
-    policy, _ = load_policy(base)
-    with torch.no_grad():
-        features = policy(policy_batch(rows)).features.numpy()
-    pconf = replace(config.predictor, filtered=True, seed=config.seed)
-    with_features = rows.assign(**{"policy.features": list(features)})
-    train_task_predictor(with_features, [task], predictors / "internal" / task, pconf, f"{task} (policy features)")
+        train_task_predictor(rows, [task], run.predictor(kind, task), pconf, f"{task} ({kind})")
+    # 2. the pretrained baselines: behaviour cloning, one per training seed
+    for s in range(config.train_seeds):
+        train_task_policy(frame, info["tasks"][task], task, run.policy(layout.BASELINE, s, task), config.bc_config(s))
+    # 3. the internal-features predictor: inputs extended with baseline seed 0's hidden features
+    internal = _train_internal_predictor(config, run, rows, task)
     # 4. fine-tuned variants
-    for name, spec in variants(config).items():
-        if spec["kind"] == "finetune":
-            fconf = replace(config.finetune, lam=spec["lam"], seed=config.seed)
-            target = root / "policies" / name / task
-            finetune_task(frame, task, base, predictors / spec["predictor"] / task, target, fconf)
+    for variant in variants(config).values():
+        if variant.name == layout.BASELINE or (variant.predictor == "internal" and not internal):
+            continue
+        for s in variant.seeds:
+            fconf = finetune_config(config, variant, s)
+            if fconf is None:
+                continue
+            finetune_task(
+                frame,
+                task,
+                run.policy(layout.BASELINE, s, task),
+                run.predictor(variant.predictor, task),
+                run.policy(variant.name, s, task),
+                fconf,
+            )
+    # 5. data efficiency: the baseline (seed 0) on the first n demos of the task
+    for n in data_efficiency_points(config):
+        if n < config.demos:
+            subset = frame[frame["episode"] < n]
+            directory = run.data_efficiency(n).policy(layout.BASELINE, 0, task)
+            train_task_policy(subset, info["tasks"][task], task, directory, config.bc_config(0))
     return task
+
+
+def _train_internal_predictor(config: ReproduceConfig, run: RunLayout, rows, task: str) -> bool:
+    """Train the predictor that also sees the policy's features; False if the policy has none."""
+    import torch
+
+    policy, _ = load_policy(run.policy(layout.BASELINE, 0, task))
+    with torch.no_grad():
+        features = getattr(policy(policy_batch(rows)), "features", None)
+    if features is None:
+        return False
+    pconf = replace(config.predictor, filtered=True, seed=config.seed)
+    with_features = rows.assign(**{"policy.features": list(features.numpy())})
+    train_task_predictor(with_features, [task], run.predictor("internal", task), pconf, f"{task} (policy features)")
+    return True
+
+
+def evaluation_plan(config: ReproduceConfig) -> list[tuple[str, RunLayout, int, int]]:
+    """(variant, layout it lives in, training seed, episodes per task) of every evaluation."""
+    run = RunLayout(config.out)
+    plan = []
+    for variant in variants(config).values():
+        for s in variant.seeds:
+            plan.append((variant.name, run, s, variant.episodes))
+    for n in data_efficiency_points(config):
+        if n < config.demos:
+            plan.append((layout.BASELINE, run.data_efficiency(n), 0, config.data_efficiency_episodes))
+    return plan
 
 
 def reproduce(config: ReproduceConfig, log=print) -> Path:
@@ -126,29 +270,32 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
     from eril.evaluate.rollout import evaluate
     from eril.report.paper import write_report
 
-    root = Path(config.out)
-    root.mkdir(parents=True, exist_ok=True)
-    (root / "reproduce_config.json").write_text(json.dumps(asdict(config), indent=2))
+    run = RunLayout(config.out)
+    run.root.mkdir(parents=True, exist_ok=True)
+    run.config.write_text(json.dumps(asdict(config), indent=2))
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    log(f"[1/5] collecting {config.demos} demos x {len(config.tasks)} tasks -> {root / 'dataset'}")
-    collect(
-        CollectConfig(
-            tasks=config.tasks, demos=config.demos, out=str(root / "dataset"), workers=config.workers, seed=config.seed
-        ),
-        command=f"eril reproduce --out {root}",
+    log(f"[1/5] collecting {config.demos} demos x {len(config.tasks)} tasks -> {run.dataset}")
+    collect_config = CollectConfig(
+        tasks=config.tasks, demos=config.demos, out=str(run.dataset), workers=config.workers, seed=config.seed
     )
+    if _has_field(CollectConfig, "counterfactuals"):
+        collect_config = replace(collect_config, counterfactuals=config.counterfactuals)
+    collect(collect_config, command=f"eril reproduce --out {run.root}")
     timings["collect_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     log("[2/5] HDBSCAN filtering")
-    if not (root / "dataset" / "meta" / "filter.json").exists():
-        filter_dataset(root / "dataset")
+    if not (run.dataset / "meta" / "filter.json").exists():
+        filter_dataset(run.dataset)
     timings["filter_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    log(f"[3/5] predictors, baseline policies, fine-tuning ({len(variants(config)) - 1} variants) per task")
+    n_models = sum(len(v.seeds) for v in variants(config).values())
+    log(f"[3/5] predictors, baselines and fine-tuning ({n_models} policies per task)")
+    if not formulations_available() and any(f != layout.FIXED for f in config.formulations):
+        log("      (this eril's fine-tuning has the paper's fixed formulation only: the others are skipped)")
     jobs = [(config, task) for task in config.tasks]
     if config.workers > 1:
         with mp.get_context("spawn").Pool(config.workers) as pool:
@@ -160,23 +307,25 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
     timings["train_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    log("[4/5] evaluating")
-    for name in variants(config):
-        repeats = config.repeats if name in ("baseline", f"lambda_{config.main_lambda:g}") else 1
-        for r in range(repeats):
-            log(f"      {name}, repeat {r + 1}/{repeats}")
-            evaluate(
-                root / "policies" / name,
-                config.tasks,
-                episodes=config.eval_episodes,
-                seed=config.seed,
-                workers=config.workers,
-                out=root / "eval" / name / f"repeat_{r}",
-                repeat=r,
-            )
+    plan = [p for p in evaluation_plan(config) if (p[1].policies(p[0], p[2]) / config.tasks[0]).exists()]
+    log(f"[4/5] evaluating ({len(plan)} evaluations, paired on the same scenes)")
+    episodes = 0
+    for i, (name, where, s, n) in enumerate(plan):
+        log(f"      {i + 1}/{len(plan)} {where.policies(name, s).relative_to(run.root)}: {n} episodes per task")
+        evaluate(
+            where.policies(name, s),
+            config.tasks,
+            episodes=n,
+            seed=config.seed,
+            workers=config.workers,
+            out=where.evaluation(name, s),
+            repeat=s,  # training seed s meets the scenes of repeat s, in every variant
+        )
+        episodes += n * len(config.tasks)
     timings["evaluate_s"] = time.perf_counter() - t0
+    timings["evaluate_episodes"] = float(episodes)
 
     log("[5/5] report")
-    report = write_report(config, root, variants(config), timings)
+    report = write_report(config, run.root, timings)
     log(f"report in {report}")
     return report

@@ -1,12 +1,17 @@
-"""The whole pipeline on one task, tiny: every stage runs and the report has the paper's tables."""
+"""The whole pipeline on one task, tiny: every stage runs, evaluations are paired, the report has
+the paper's tables with intervals, and a resume redoes nothing."""
 
 import json
+from dataclasses import replace
 
+from eril import layout
 from eril.finetune.finetune import FinetuneConfig
+from eril.layout import RunLayout
 from eril.policy.train import BCConfig
 from eril.predictor.train import PredictorConfig
+from eril.report.paper import write_report
 from eril.report.tables import latex_table, markdown_table
-from eril.reproduce import ReproduceConfig, reproduce, variants
+from eril.reproduce import ReproduceConfig, evaluation_plan, reproduce, variants
 
 
 def test_tables_render():
@@ -16,29 +21,83 @@ def test_tables_render():
     assert "\\midrule" in tex and "a\\_b" in tex and "Rel. [\\%]" in tex
 
 
+def test_variants_and_seeds_follow_the_layout():
+    config = ReproduceConfig(lambdas=[0.0, 5.0, 10.0], main_lambda=10.0, train_seeds=3)
+    vs = variants(config)
+    assert vs["baseline"].seeds == vs["lambda_0"].seeds == vs["lambda_10"].seeds == (0, 1, 2)
+    assert vs["lambda_10_projected"].seeds == (0, 1, 2) and vs["lambda_10_projected"].formulation == "projected"
+    assert vs["lambda_5"].seeds == (0,) and vs["lambda_10_unfiltered"].seeds == (0,)
+    assert layout.formulation_variant(10.0, "fixed") == "lambda_10" and layout.lambda_variant(0.5) == "lambda_0.5"
+    run = RunLayout("r")
+    assert str(run.eval_info("lambda_10", 2)) == "r/eval/lambda_10/seed_2/eval_info.json"
+    assert str(run.policy("baseline", 1, "close_jar")) == "r/policies/baseline/seed_1/close_jar"
+    quick = ReproduceConfig.quick_config()
+    assert quick.train_seeds == 1 and quick.quick
+
+
 def test_reproduce_end_to_end(tmp_path):
     config = ReproduceConfig(
         out=str(tmp_path / "run"),
         tasks=["push_buttons"],
         demos=8,
         eval_episodes=2,
-        repeats=1,
+        train_seeds=2,
+        side_episodes=2,
         lambdas=[10.0],
+        formulations=["fixed"],
+        counterfactuals=0,
+        data_efficiency=[4, 8],
+        data_efficiency_episodes=2,
         workers=1,
         predictor=PredictorConfig(max_epochs=60, patience=60),
         bc=BCConfig(max_epochs=60, patience=60),
         finetune=FinetuneConfig(max_epochs=5, patience=5),
     )
     report = reproduce(config, log=lambda *_: None)
-    for name in ("table1_predictor", "table2_main", "table3_filtering", "lambda_sensitivity", "internal_features"):
-        assert (report / f"{name}.md").exists() and (report / f"{name}.tex").exists()
+    for name in (
+        "table1_predictor",
+        "table2_main",
+        "formulations",
+        "table3_filtering",
+        "lambda_sensitivity",
+        "internal_features",
+        "data_efficiency",
+    ):
+        assert (report / f"{name}.md").exists() and (report / f"{name}.tex").exists(), name
     assert (report / "lambda_sensitivity.png").stat().st_size > 1000
+    assert (report / "data_efficiency.png").stat().st_size > 1000
+    readme = (report / "README.md").read_text()
+    assert "95 %" in readme and "Paired work vs lambda=0 [%]" in readme and "smoke test" not in readme
     summary = json.loads((report / "summary.json").read_text())
-    assert set(summary["average"]) >= {"success_base", "success_ours", "work_base", "work_ours", "reduction_pct"}
-    for name in variants(config):
-        info = json.loads((tmp_path / "run" / "eval" / name / "repeat_0" / "eval_info.json").read_text())
-        assert len(info["per_episode"]) == 2
+    assert set(summary["table2"]) >= {"baseline", "control", "ours", "paired_vs_baseline", "paired_vs_control"}
+    assert set(summary["data_efficiency"]) == {"4", "8"}
+
+    run = RunLayout(config.out)
+    for name, variant in variants(config).items():
+        for s in variant.seeds:
+            info = json.loads(run.eval_info(name, s).read_text())
+            assert len(info["per_episode"]) == 2 and info["config"]["repeat"] == s
+    # paired: seed s of every variant meets the same scenes; other seeds meet other scenes
+    scenes = {
+        (name, s): [r["initial_state_sha256"] for r in json.loads(run.eval_info(name, s).read_text())["per_episode"]]
+        for name, v in variants(config).items()
+        for s in v.seeds
+    }
+    assert scenes[("baseline", 1)] == scenes[("lambda_10", 1)] == scenes[("lambda_0", 1)]
+    assert scenes[("baseline", 0)] == scenes[("lambda_10_unfiltered", 0)]
+    assert not set(scenes[("baseline", 0)]) & set(scenes[("baseline", 1)])
+    assert len(evaluation_plan(config)) == sum(len(v.seeds) for v in variants(config).values()) + 1  # + 4 demos
+
     # resuming does not redo finished work
-    stamp = (tmp_path / "run" / "policies" / "baseline" / "push_buttons" / "model.safetensors").stat().st_mtime
+    stamp = run.policy("baseline", 0, "push_buttons") / "model.safetensors"
+    mtime = stamp.stat().st_mtime
+    unit = next(run.evaluation("lambda_10", 1).glob("episodes/push_buttons/*.json"))
+    unit_mtime = unit.stat().st_mtime
     reproduce(config, log=lambda *_: None)
-    assert (tmp_path / "run" / "policies" / "baseline" / "push_buttons" / "model.safetensors").stat().st_mtime == stamp
+    assert stamp.stat().st_mtime == mtime and unit.stat().st_mtime == unit_mtime
+
+    # the quick run's report is labelled a smoke test and claims no reduction
+    quick = write_report(replace(config, quick=True), run.root, {})
+    text = (quick / "README.md").read_text()
+    assert "smoke test, not evidence" in text and "none is claimed" in text
+    assert "lowers work by" not in text and "raises work by" not in text

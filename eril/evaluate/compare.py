@@ -150,8 +150,8 @@ def compare_evaluations(a: list[dict], b: list[dict], tasks: list[str] | None = 
     work_tasks = [t for t in common if per_task[t]["paired_work"] is not None]
     average = {
         "n": sum(r["n"] for r in per_task.values()),
-        "success_a": stats.task_average({t: seeds_of(t, success_of(0)) for t in common}, scale=100.0, **bootstrap),
-        "success_b": stats.task_average({t: seeds_of(t, success_of(1)) for t in common}, scale=100.0, **bootstrap),
+        "success_a": stats.success_average({t: seeds_of(t, success_of(0)) for t in common}, **bootstrap),
+        "success_b": stats.success_average({t: seeds_of(t, success_of(1)) for t in common}, **bootstrap),
         "success_diff": stats.paired_success({t: seeds_of(t, success_pairs) for t in common}, **bootstrap),
         "work_a": stats.task_average({t: seeds_of(t, own_work(0)) for t in work_tasks}, **bootstrap)
         if work_tasks

@@ -199,7 +199,7 @@ def summarize(results: list[EpisodeResult]) -> dict:
         by_task.setdefault(r.task, []).append(r)
     per_task = {task: _task_summary(rs) for task, rs in by_task.items()}
     worked = {t: s["avg_work_J"] for t, s in per_task.items() if s["avg_work_J"] is not None}
-    success = stats.task_average({t: [r.success for r in rs] for t, rs in by_task.items()}, scale=100.0)
+    success = stats.success_average({t: [r.success for r in rs] for t, rs in by_task.items()})
     work = stats.task_average({t: [r.work_J for r in rs if r.success] for t, rs in by_task.items()})
     aggregated = {
         "pc_success": float(np.mean([s["pc_success"] for s in per_task.values()])) if per_task else None,

@@ -247,6 +247,27 @@ def task_average(
     )
 
 
+def success_average(data: Mapping[str, Sequence], confidence: float = CONFIDENCE, **bootstrap) -> Estimate | None:
+    """Unweighted mean over tasks of success rates [%] (``data``: task -> booleans, or a list per
+    training seed), with the envelope of the stratified (hierarchical) bootstrap and a Wilson
+    interval at the average's effective sample size ``T^2 / sum_t 1/n_t`` (the n at which one
+    binomial rate has the variance of a mean of T rates). The percentile bootstrap alone
+    collapses to [0, 0] when no task ever succeeds; Wilson does not."""
+    boot = task_average(data, confidence, scale=100.0, **bootstrap)
+    if boot is None:
+        return None
+    n_t = [sum(len(s) for s in _as_seed_list(data[t])) for t in boot.tasks]
+    n_eff = len(n_t) ** 2 / sum(1.0 / n for n in n_t)
+    p = boot.value / 100
+    w = wilson(int(round(p * n_eff)), max(1, int(round(n_eff))), confidence)
+    # Wilson on the rounded count is centred on that count: shift it onto the exact mean.
+    shift = boot.value - w.value
+    lo, hi = max(0.0, w.lo + shift), min(100.0, w.hi + shift)
+    return Estimate(
+        boot.value, min(boot.lo, lo), max(boot.hi, hi), boot.n, "stratified bootstrap + wilson", boot.tasks, boot.seeds
+    )
+
+
 @dataclass(frozen=True)
 class PairedWork:
     """B - A over paired episodes: absolute [J] and relative [%] (100 (mean B / mean A - 1))."""

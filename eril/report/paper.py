@@ -1,280 +1,616 @@
-"""The paper's tables and plots, from a ``reproduce`` run directory.
+"""The paper's tables and plots, from a ``reproduce`` run directory (paths from :mod:`eril.layout`).
 
-Table 1: predictor accuracy (MAE, Rel.) per task. Table 2: baseline vs energy-regularised
-policy (success %, Work [J] over successful episodes, reduction %). Table 3: filtered vs
-unfiltered predictor (MAE and fine-tuned work; all tasks, the 4 hardest and 4 easiest by
-filtered MAE). Lambda sensitivity (table + success-vs-work plot) and the internal-features
-predictor ablation.
+One function per table; each returns its Markdown section and writes ``<name>.md`` and
+``<name>.tex`` into the report directory.
+
+- Table 1: predictor accuracy (MAE, Rel.) per task.
+- Table 2: the main lambda against the not-fine-tuned baseline AND against the lambda = 0
+  control (fine-tuning without the energy term): success with 95 % intervals; work as the
+  unpaired mean over each policy's own successes and as the PAIRED difference over the
+  episodes both solved (absolute J and %, bootstrap interval; "includes 0" where it does).
+- Formulations: each fine-tuning formulation at the main lambda, paired against both.
+- Table 3: filtered vs unfiltered predictor (MAE; fine-tuned work paired), all tasks and the
+  paper's 4 hardest / 4 easiest by filtered MAE.
+- Lambda sensitivity (table + success-vs-work plot), the internal-features ablation.
+- Data efficiency: the baseline's success against demos per task, with intervals (plot).
+
+Every average names the tasks it covers. Headlines ("lowers work by X %") are printed only
+where the paired interval excludes 0; the quick run is labelled a smoke test throughout.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from eril import layout
+from eril.evaluate import stats
+from eril.evaluate.compare import CompareError, cell, compare_evaluations, to_json
+from eril.evaluate.stats import Estimate
+from eril.layout import RunLayout
 from eril.report.tables import latex_table, markdown_table, paper_name
 
-
-def _metrics(root: Path, variant: str, task: str) -> dict:
-    return json.loads((root / "predictors" / variant / task / "config.json").read_text())["metrics"][task]
+SMOKE = "smoke test, not evidence"
 
 
-def _eval(root: Path, variant: str) -> list[dict]:
-    """eval_info.json of every repeat of a variant."""
-    return [json.loads(p.read_text()) for p in sorted((root / "eval" / variant).glob("repeat_*/eval_info.json"))]
+# ------------------------------------------------------------------ reading the run
+@dataclass
+class ReportContext:
+    """What every table reads: the run's config and layout, with evaluations cached."""
+
+    config: object  # ReproduceConfig
+    run: RunLayout
+    report: Path
+    tasks: list[str]
+    _evals: dict = field(default_factory=dict)
+    _compares: dict = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)  # what goes to summary.json
+
+    @property
+    def quick(self) -> bool:
+        return bool(self.config.quick)
+
+    @property
+    def main(self) -> str:
+        return layout.lambda_variant(self.config.main_lambda)
+
+    @property
+    def control(self) -> str:
+        return layout.lambda_variant(0.0)
+
+    def title(self, text: str) -> str:
+        return f"{text} ({SMOKE})" if self.quick else text
+
+    def evals(self, variant: str, where: RunLayout | None = None) -> list[dict]:
+        """eval_info.json of every training seed of ``variant`` (seed order); [] if none."""
+        where = where or self.run
+        key = (str(where.root), variant)
+        if key not in self._evals:
+            infos = []
+            for s in range(getattr(self.config, "train_seeds", 1)):
+                path = where.eval_info(variant, s)
+                if path.exists():
+                    infos.append(json.loads(path.read_text()))
+                else:
+                    break  # seeds are paired by position: stop at the first missing one
+            self._evals[key] = infos
+        return self._evals[key]
+
+    def compare(self, a: str, b: str, tasks: list[str] | None = None) -> dict | None:
+        """B against A, paired (None when either was not evaluated)."""
+        key = (a, b, tuple(tasks or self.tasks))
+        if key not in self._compares:
+            ea, eb = self.evals(a), self.evals(b)
+            try:
+                self._compares[key] = compare_evaluations(ea, eb, list(tasks or self.tasks)) if ea and eb else None
+            except CompareError:
+                self._compares[key] = None
+        return self._compares[key]
 
 
-def _per_task(evals: list[dict], task: str, key: str) -> list[float]:
-    return [e["per_task"][task][key] for e in evals if e["per_task"][task][key] is not None]
+def _metrics(ctx: ReportContext, kind: str, task: str) -> dict:
+    return json.loads((ctx.run.predictor(kind, task) / "config.json").read_text())["metrics"][task]
 
 
 def _mean(values: list[float]) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
-def _pm(values: list[float], digits: int) -> str:
-    if not values:
-        return "-"
-    if len(values) == 1:
-        return f"{values[0]:.{digits}f}"
-    return f"{np.mean(values):.{digits}f} +- {np.std(values):.{digits}f}"
-
-
-def _write(report: Path, name: str, title: str, headers, rows, caption: str, label: str, digits: int = 2) -> str:
-    md = f"## {title}\n\n" + markdown_table(headers, rows, digits)
-    (report / f"{name}.md").write_text(md)
-    (report / f"{name}.tex").write_text(latex_table(headers, rows, caption, label, digits))
+def _write(ctx: ReportContext, name: str, title: str, headers, rows, caption: str, label: str, digits: int = 2) -> str:
+    md = f"## {ctx.title(title)}\n\n" + markdown_table(headers, rows, digits)
+    (ctx.report / f"{name}.md").write_text(md)
+    (ctx.report / f"{name}.tex").write_text(latex_table(headers, rows, caption, label, digits))
     return md
 
 
-def variant_summary(root: Path, variant: str, tasks: list[str]) -> dict:
-    """Per task and on average: success % and work J (successful episodes), mean over repeats."""
-    evals = _eval(root, variant)
+def _tasks_text(tasks) -> str:
+    return ", ".join(paper_name(t) for t in tasks)
+
+
+def variant_figures(evals: list[dict], tasks: list[str]) -> dict:
+    """Per task and averaged: success [%] and work [J] over own successes, with 95 % intervals.
+
+    Pools the training seeds (hierarchical bootstrap); ``per_seed`` holds each seed's average
+    success, so training noise can be read directly too."""
     per_task = {}
-    for task in tasks:
-        per_task[task] = {
-            "success": _per_task(evals, task, "pc_success"),
-            "work": _per_task(evals, task, "avg_work_J"),
-        }
-    return {"repeats": len(evals), "per_task": per_task}
-
-
-def write_report(config, root: Path, variants: dict, timings: dict) -> Path:
-    root = Path(root)
-    report = root / "report"
-    report.mkdir(parents=True, exist_ok=True)
-    tasks = list(config.tasks)
-    sections = [f"# Reproduction report ({'quick' if config.quick else 'full'} run)\n"]
-    sections.append(
-        f"{config.demos} demos per task, {config.eval_episodes} evaluation episodes per task, "
-        f"{config.repeats} repeat(s) of the main comparison, lambda = {config.main_lambda:g}, seed {config.seed}. "
-        "Work [J] is the trajectory-level joint-space work (Eq. 2) averaged over successful episodes only.\n"
-    )
-
-    # Table 1: predictor accuracy
-    rows = [
-        [paper_name(t), _metrics(root, "filtered", t)["mae_J"], _metrics(root, "filtered", t)["rel_pct"]] for t in tasks
-    ]
-    rows.append(["Average", _mean([r[1] for r in rows]), _mean([r[2] for r in rows])])
-    sections.append(
-        _write(
-            report,
-            "table1_predictor",
-            "Table 1: energy-predictor accuracy (held-out episodes)",
-            ["Task", "MAE [J]", "Rel. [%]"],
-            rows,
-            "Energy-predictor accuracy. Rel. = MAE / mean ground-truth action-level work.",
-            "tab:predictor",
-            3,
-        )
-    )
-
-    # Table 2: baseline vs fine-tuned
-    main = f"lambda_{config.main_lambda:g}"
-    base, ours = variant_summary(root, "baseline", tasks), variant_summary(root, main, tasks)
-    rows, reductions = [], []
     for t in tasks:
-        b, o = base["per_task"][t], ours["per_task"][t]
-        red = (1 - _mean(o["work"]) / _mean(b["work"])) * 100 if b["work"] and o["work"] else float("nan")
-        reductions.append(red)
+        succ = [np.array([r["success"] for r in e["per_episode"] if r["task"] == t], dtype=float) for e in evals]
+        work = [np.array([r["work_J"] for r in e["per_episode"] if r["task"] == t and r["success"]]) for e in evals]
+        per_task[t] = {"success": stats.success_rate(succ), "work": stats.mean_interval(work), "_s": succ, "_w": work}
+    worked = [t for t in tasks if per_task[t]["work"] is not None]
+    avg_success = stats.success_average({t: per_task[t]["_s"] for t in tasks})
+    avg_work = stats.task_average({t: per_task[t]["_w"] for t in worked}) if worked else None
+    per_seed = [stats.success_average({t: [per_task[t]["_s"][s]] for t in tasks}) for s in range(len(evals))]
+    for v in per_task.values():
+        del v["_s"], v["_w"]
+    return {"per_task": per_task, "success": avg_success, "work": avg_work, "per_seed_success": per_seed}
+
+
+def _figures(ctx: ReportContext, variant: str, where: RunLayout | None = None) -> dict | None:
+    evals = ctx.evals(variant, where)
+    return variant_figures(evals, ctx.tasks) if evals else None
+
+
+def _paired_pct(cmp: dict | None, task: str | None = None) -> str:
+    if cmp is None:
+        return "not evaluated"
+    row = cmp["average"] if task is None else cmp["per_task"].get(task)
+    pw = row["paired_work"] if row else None
+    return cell(pw.diff_pct if pw else None, signed=True)
+
+
+def headline(ctx: ReportContext, cmp: dict | None, name_a: str, name_b: str) -> str:
+    """One sentence on the paired work change of B against A, claiming only what the interval
+    supports; the quick run claims nothing."""
+    if cmp is None:
+        return f"{name_b} against {name_a}: not evaluated."
+    avg = cmp["average"]
+    pw = avg["paired_work"]
+    sd = avg["success_diff"]
+    if pw is None:
+        return f"{name_b} against {name_a}: no episode both solved, so no work comparison."
+    where = f"paired over {avg['n_both']} episodes both solved, {len(avg['work_tasks'])} tasks"
+    text = (
+        f"{name_b} against {name_a} ({where}): work {stats.describe_difference(pw.diff_pct, '%')} "
+        f"({stats.describe_difference(pw.diff_J, 'J')}); success {stats.describe_difference(sd, 'points')}."
+    )
+    if ctx.quick:
+        return text + f" Quick run: a {SMOKE}; no reduction is claimed."
+    if pw.diff_pct.includes(0.0):
+        return text + " The interval includes 0: no work difference is resolved."
+    verb = "lowers" if pw.diff_pct.value < 0 else "raises"
+    return text + f" {name_b} {verb} work by {abs(pw.diff_pct.value):.1f} % (interval excludes 0)."
+
+
+# ------------------------------------------------------------------ the tables
+def header(ctx: ReportContext) -> str:
+    c = ctx.config
+    kind = "quick" if ctx.quick else "full"
+    lines = [f"# Reproduction report ({kind} run)\n"]
+    if ctx.quick:
+        lines.append(
+            f"**Quick run: a {SMOKE}.** It checks that every stage runs; with {c.eval_episodes} episodes per "
+            "task its intervals are too wide to support any reduction, and none is claimed.\n"
+        )
+    lines.append(
+        f"{c.demos} demos per task; main comparisons: {c.train_seeds} training seed(s) x {c.eval_episodes} "
+        f"evaluation episodes per task (seed s of every variant on the same scenes); lambda sweep and "
+        f"ablations: training seed 0, {c.side_episodes} episodes per task; main lambda = {c.main_lambda:g}; "
+        f"run seed {c.seed}; tasks: {_tasks_text(ctx.tasks)}. Work [J] is the trajectory-level joint-space work "
+        "(Eq. 2). Intervals are 95 %: Wilson for one task's success (one seed), bootstrap otherwise "
+        "(stratified by task for averages; hierarchical over training seeds and episodes when there are "
+        "several seeds). Paired work differences are over the episodes both policies solved.\n"
+    )
+    return "\n".join(lines)
+
+
+def table1_predictor(ctx: ReportContext) -> str:
+    rows = [
+        [paper_name(t), _metrics(ctx, "filtered", t)["mae_J"], _metrics(ctx, "filtered", t)["rel_pct"]]
+        for t in ctx.tasks
+    ]
+    rows.append([f"Average ({len(ctx.tasks)} tasks)", _mean([r[1] for r in rows]), _mean([r[2] for r in rows])])
+    return _write(
+        ctx,
+        "table1_predictor",
+        "Table 1: energy-predictor accuracy (held-out episodes)",
+        ["Task", "MAE [J]", "Rel. [%]"],
+        rows,
+        "Energy-predictor accuracy. Rel. = MAE / mean ground-truth action-level work.",
+        "tab:predictor",
+        3,
+    )
+
+
+def table2_main(ctx: ReportContext) -> str:
+    base, ctrl, ours = (_figures(ctx, v) for v in (layout.BASELINE, ctx.control, ctx.main))
+    if base is None or ours is None:
+        return f"## {ctx.title('Table 2')}\n\nnot evaluated.\n"
+    vs_base = ctx.compare(layout.BASELINE, ctx.main)
+    vs_ctrl = ctx.compare(ctx.control, ctx.main)
+    lam = f"{ctx.config.main_lambda:g}"
+
+    def fig(f, t, key):
+        return "-" if f is None else cell(f["per_task"][t][key])
+
+    rows = []
+    for t in ctx.tasks:
         rows.append(
             [
                 paper_name(t),
-                _pm(b["success"], 1),
-                _pm(o["success"], 1),
-                _pm(b["work"], 1),
-                _pm(o["work"], 1),
-                f"{red:.1f}",
+                fig(base, t, "success"),
+                fig(ctrl, t, "success"),
+                fig(ours, t, "success"),
+                fig(base, t, "work"),
+                fig(ctrl, t, "work"),
+                fig(ours, t, "work"),
+                _paired_pct(vs_base, t),
+                _paired_pct(vs_ctrl, t),
             ]
         )
-    both = [t for t in tasks if base["per_task"][t]["work"] and ours["per_task"][t]["work"]]
-    avg_b_work = _mean([_mean(base["per_task"][t]["work"]) for t in both])
-    avg_o_work = _mean([_mean(ours["per_task"][t]["work"]) for t in both])
-    avg_b_succ = _mean([_mean(base["per_task"][t]["success"]) for t in tasks])
-    avg_o_succ = _mean([_mean(ours["per_task"][t]["success"]) for t in tasks])
-    avg_red = (1 - avg_o_work / avg_b_work) * 100 if both else float("nan")
     rows.append(
         [
-            "Average",
-            f"{avg_b_succ:.1f}",
-            f"{avg_o_succ:.1f}",
-            f"{avg_b_work:.1f}",
-            f"{avg_o_work:.1f}",
-            f"{avg_red:.1f}",
+            f"Average ({len(ctx.tasks)} tasks; work: tasks with a success)",
+            cell(base["success"]),
+            cell(ctrl["success"]) if ctrl else "-",
+            cell(ours["success"]),
+            cell(base["work"]),
+            cell(ctrl["work"]) if ctrl else "-",
+            cell(ours["work"]),
+            _paired_pct(vs_base),
+            _paired_pct(vs_ctrl),
         ]
     )
-    sections.append(
-        _write(
-            report,
-            "table2_main",
-            f"Table 2: baseline vs energy-regularised (lambda = {config.main_lambda:g})",
-            ["Task", "Success base [%]", "Success ours [%]", "Work base [J]", "Work ours [J]", "Red. [%]"],
-            rows,
-            "Baseline vs energy-regularised policy. Work averaged over successful episodes only.",
-            "tab:main",
-            1,
-        )
+    md = _write(
+        ctx,
+        "table2_main",
+        f"Table 2: energy-regularised (lambda = {lam}) against the baseline and the lambda = 0 control",
+        [
+            "Task",
+            "Success base [%]",
+            "Success lambda=0 [%]",
+            f"Success lambda={lam} [%]",
+            "Work base [J]",
+            "Work lambda=0 [J]",
+            f"Work lambda={lam} [J]",
+            "Paired work vs base [%]",
+            "Paired work vs lambda=0 [%]",
+        ],
+        rows,
+        "Success and work (unpaired: each policy's own successful episodes) with 95 % intervals; paired "
+        "work: relative difference over the episodes both policies solved.",
+        "tab:main",
+        1,
     )
-    if len(both) < len(tasks):
-        sections.append(
-            f"Average work over the {len(both)} tasks where both policies succeeded at least once: "
-            f"{', '.join(paper_name(t) for t in both)}.\n"
-        )
+    notes = [
+        headline(ctx, vs_base, "the baseline", f"lambda = {lam}"),
+        headline(ctx, vs_ctrl, "lambda = 0 (fine-tuning without the energy term)", f"lambda = {lam}"),
+        headline(ctx, ctx.compare(layout.BASELINE, ctx.control), "the baseline", "lambda = 0"),
+    ]
+    for name, cmp in (("against the baseline", vs_base), ("against lambda = 0", vs_ctrl)):
+        if cmp is not None and cmp["average"]["paired_work"] is not None:
+            notes.append(
+                f"Paired work {name} averages the {len(cmp['average']['work_tasks'])} tasks with an episode both "
+                f"solved: {_tasks_text(cmp['average']['work_tasks'])}."
+            )
+    if ours["per_seed_success"] and len(ours["per_seed_success"]) > 1:
+        notes.append(_per_seed_sentence({"baseline": base, "lambda = 0": ctrl, f"lambda = {lam}": ours}))
+    ctx.summary["table2"] = {
+        "baseline": _avg_json(base),
+        "control": _avg_json(ctrl),
+        "ours": _avg_json(ours),
+        "paired_vs_baseline": to_json(vs_base["average"]) if vs_base else None,
+        "paired_vs_control": to_json(vs_ctrl["average"]) if vs_ctrl else None,
+    }
+    return md + "\n" + "\n\n".join(notes) + "\n"
 
-    # Table 3: filtering ablation, with the paper's difficult / simple groups
-    unf = variant_summary(root, f"{main}_unfiltered", tasks)
-    mae_f = {t: _metrics(root, "filtered", t)["mae_J"] for t in tasks}
-    mae_u = {t: _metrics(root, "unfiltered", t)["mae_J"] for t in tasks}
+
+def _per_seed_sentence(figures: dict) -> str:
+    parts = []
+    for name, f in figures.items():
+        if f is None:
+            continue
+        seeds = ", ".join(e.fmt() for e in f["per_seed_success"])
+        parts.append(f"{name}: {seeds}")
+    return "Average success per training seed (each over its own episodes): " + "; ".join(parts) + "."
+
+
+def _avg_json(f: dict | None) -> dict | None:
+    if f is None:
+        return None
+    return {
+        "success": f["success"].to_dict(),
+        "work": f["work"].to_dict() if f["work"] else None,
+        "per_seed_success": [e.to_dict() for e in f["per_seed_success"]],
+    }
+
+
+def formulations_table(ctx: ReportContext) -> str:
+    """Every fine-tuning formulation at the main lambda, paired against the baseline and lambda = 0."""
+    rows, notes, summary = [], [], {}
+    for formulation in ctx.config.formulations:
+        name = layout.formulation_variant(ctx.config.main_lambda, formulation)
+        f = _figures(ctx, name)
+        if f is None:
+            rows.append([formulation, "not run", "-", "-", "-", "-"])
+            continue
+        vs_base, vs_ctrl = ctx.compare(layout.BASELINE, name), ctx.compare(ctx.control, name)
+        n_seeds = len(ctx.evals(name))
+        rows.append(
+            [formulation, str(n_seeds), cell(f["success"]), cell(f["work"]), _paired_pct(vs_base), _paired_pct(vs_ctrl)]
+        )
+        notes.append(headline(ctx, vs_base, "the baseline", f"{formulation}"))
+        notes.append(headline(ctx, vs_ctrl, "lambda = 0", f"{formulation}"))
+        summary[formulation] = {
+            **(_avg_json(f) or {}),
+            "paired_vs_baseline": to_json(vs_base["average"]) if vs_base else None,
+            "paired_vs_control": to_json(vs_ctrl["average"]) if vs_ctrl else None,
+        }
+    ctx.summary["formulations"] = summary
+    md = _write(
+        ctx,
+        "formulations",
+        f"Fine-tuning formulations at lambda = {ctx.config.main_lambda:g}",
+        [
+            "Formulation",
+            "training seeds",
+            f"Success [%] ({len(ctx.tasks)} tasks)",
+            "Work [J] (own successes)",
+            "Paired work vs base [%]",
+            "Paired work vs lambda=0 [%]",
+        ],
+        rows,
+        "Fine-tuning formulations: fixed (the paper's), per-waypoint normalisation, projected gradient, "
+        "constrained (Lagrange lambda). Paired work over the episodes both solved.",
+        "tab:formulations",
+        1,
+    )
+    return md + "\n" + "\n\n".join(notes) + "\n"
+
+
+def table3_filtering(ctx: ReportContext) -> str:
+    tasks = ctx.tasks
+    mae_f = {t: _metrics(ctx, "filtered", t)["mae_J"] for t in tasks}
+    mae_u = {t: _metrics(ctx, "unfiltered", t)["mae_J"] for t in tasks}
     order = sorted(tasks, key=lambda t: mae_f[t])
-    groups = {"Average over all tasks": tasks}
+    groups = {"All tasks": tasks}
     if len(tasks) >= 8:
         groups["Four difficult tasks"] = order[-4:]
         groups["Four simple tasks"] = order[:4]
-    rows = []
+    unfiltered = layout.unfiltered_variant(ctx.config.main_lambda)
+    rows, notes = [], []
     for name, group in groups.items():
-        # Work compares like with like: only tasks where both fine-tuned variants succeeded.
-        common = [t for t in group if ours["per_task"][t]["work"] and unf["per_task"][t]["work"]]
-        fw = [_mean(ours["per_task"][t]["work"]) for t in common]
-        uw = [_mean(unf["per_task"][t]["work"]) for t in common]
+        cmp = ctx.compare(ctx.main, unfiltered, group)  # seed 0 of both: the ablation has one seed
+        avg = cmp["average"] if cmp else None
         rows.append(
             [
-                f"{name} ({len(common)} with work)",
+                f"{name} ({_tasks_text(group)})",
                 _mean([mae_f[t] for t in group]),
                 _mean([mae_u[t] for t in group]),
-                _mean(fw),
-                _mean(uw),
+                cell(avg["work_a"]) if avg else "-",
+                cell(avg["work_b"]) if avg else "-",
+                _paired_pct(cmp),
             ]
         )
-    sections.append(
-        _write(
-            report,
-            "table3_filtering",
-            "Table 3: atypical-data filtering (HDBSCAN)",
-            ["Task group", "MAE filtered [J]", "MAE unfiltered [J]", "FT work filtered [J]", "FT work unfiltered [J]"],
-            rows,
-            "Ablation of atypical-data filtering; groups by largest / smallest filtered MAE.",
-            "tab:hdbscan",
-            2,
-        )
+        if avg and avg["paired_work"] is not None:
+            notes.append(f"{name}: work averages cover {_tasks_text(avg['work_tasks'])}.")
+    md = _write(
+        ctx,
+        "table3_filtering",
+        "Table 3: atypical-data filtering (HDBSCAN)",
+        [
+            "Task group",
+            "MAE filtered [J]",
+            "MAE unfiltered [J]",
+            "FT work filtered [J]",
+            "FT work unfiltered [J]",
+            "Paired work unfiltered vs filtered [%]",
+        ],
+        rows,
+        "Ablation of atypical-data filtering; groups by largest / smallest filtered MAE; fine-tuned work "
+        "with 95 % intervals, paired over episodes both solved (training seed 0).",
+        "tab:hdbscan",
+        2,
     )
+    return md + "\n" + "\n".join(notes) + "\n"
 
-    # Lambda sensitivity
-    lam_rows, points = [], [("baseline", avg_b_succ, avg_b_work)]
-    lam_rows.append(["baseline (not fine-tuned)", avg_b_succ, avg_b_work, 0.0])
-    for lam in config.lambdas:
-        s = variant_summary(root, f"lambda_{lam:g}", tasks)
-        succ = _mean([_mean(s["per_task"][t]["success"]) for t in tasks])
-        work = _mean([_mean(s["per_task"][t]["work"]) for t in both if s["per_task"][t]["work"]])
+
+def lambda_table(ctx: ReportContext) -> str:
+    base = _figures(ctx, layout.BASELINE)
+    rows, points = [], []
+    if base is not None:
+        rows.append(["baseline (not fine-tuned)", cell(base["success"]), cell(base["work"]), "-", "-"])
+        points.append(("baseline", base))
+    for lam in sorted(set(ctx.config.lambdas) | {ctx.config.main_lambda}):
+        name = layout.lambda_variant(lam)
+        f = _figures(ctx, name)
+        if f is None:
+            continue
         label = f"{lam:g}" if lam else "0 (fine-tuned, no energy term)"
-        lam_rows.append([label, succ, work, (1 - work / avg_b_work) * 100])
-        points.append((f"lambda={lam:g}", succ, work))
-    sections.append(
-        _write(
-            report,
-            "lambda_sensitivity",
-            "Sensitivity to the energy weight lambda",
-            ["lambda", "Success [%]", "Work [J]", "Red. [%]"],
-            lam_rows,
-            "Sensitivity to lambda (average over tasks).",
-            "tab:lambda",
-            1,
+        vs_ctrl = ctx.compare(ctx.control, name) if lam else None
+        rows.append(
+            [
+                label,
+                cell(f["success"]),
+                cell(f["work"]),
+                _paired_pct(ctx.compare(layout.BASELINE, name)),
+                _paired_pct(vs_ctrl) if lam else "-",
+            ]
         )
+        points.append((f"lambda={lam:g}", f))
+    md = _write(
+        ctx,
+        "lambda_sensitivity",
+        "Sensitivity to the energy weight lambda",
+        ["lambda", "Success [%]", "Work [J] (own successes)", "Paired work vs base [%]", "Paired work vs lambda=0 [%]"],
+        rows,
+        "Sensitivity to lambda (averages over tasks; paired over episodes both solved, on the seeds both have).",
+        "tab:lambda",
+        1,
     )
-    _plot_lambda(report / "lambda_sensitivity.png", points)
-    sections.append("![lambda sensitivity](lambda_sensitivity.png)\n")
+    _plot_lambda(ctx.report / "lambda_sensitivity.png", points, ctx.quick)
+    note = (
+        f"Success averages cover {len(ctx.tasks)} tasks; work averages the tasks where the policy succeeded at "
+        "least once (they differ between rows: compare rows with the paired columns)."
+    )
+    return md + "\n" + note + "\n\n![lambda sensitivity](lambda_sensitivity.png)\n"
 
-    # Internal features
-    internal = variant_summary(root, f"{main}_internal", tasks)
-    mae_i = _mean([_metrics(root, "internal", t)["mae_J"] for t in tasks])
+
+def internal_table(ctx: ReportContext) -> str:
+    name = layout.internal_variant(ctx.config.main_lambda)
+    ours, internal = _figures(ctx, ctx.main), _figures(ctx, name)
+    mae_f = _mean([_metrics(ctx, "filtered", t)["mae_J"] for t in ctx.tasks])
+    have_internal = all((ctx.run.predictor("internal", t) / "config.json").exists() for t in ctx.tasks)
+    mae_i = _mean([_metrics(ctx, "internal", t)["mae_J"] for t in ctx.tasks]) if have_internal else float("nan")
+    cmp = ctx.compare(ctx.main, name)
     rows = [
-        ["State + action (ours)", _mean(list(mae_f.values())), avg_o_succ, avg_o_work],
+        [
+            "State + action (ours)",
+            mae_f,
+            cell(ours["success"]) if ours else "-",
+            cell(ours["work"]) if ours else "-",
+            "-",
+        ],
         [
             "+ policy features",
             mae_i,
-            _mean([_mean(internal["per_task"][t]["success"]) for t in tasks]),
-            _mean([_mean(internal["per_task"][t]["work"]) for t in both if internal["per_task"][t]["work"]]),
+            cell(internal["success"]) if internal else "not run",
+            cell(internal["work"]) if internal else "-",
+            _paired_pct(cmp),
         ],
     ]
-    sections.append(
-        _write(
-            report,
-            "internal_features",
-            "Predictor with the policy's internal features",
-            ["Predictor inputs", "MAE [J]", "Success [%]", "Work [J]"],
-            rows,
-            "Energy predictor with internal policy features.",
-            "tab:internal",
-            2,
-        )
+    return _write(
+        ctx,
+        "internal_features",
+        "Predictor with the policy's internal features",
+        ["Predictor inputs", "MAE [J]", "Success [%]", "Work [J] (own successes)", "Paired work vs ours [%]"],
+        rows,
+        "Energy predictor with internal policy features (training seed 0, paired over episodes both solved).",
+        "tab:internal",
+        2,
     )
 
-    sections.append("## Run\n\n" + "\n".join(f"- {k}: {v:.1f} s" for k, v in timings.items()) + "\n")
-    sections.append(
-        "Configs and seeds: `reproduce_config.json` (copied here), dataset `dataset/meta/info.json`, "
-        "every checkpoint's `config.json`, every evaluation's `eval_info.json`.\n"
+
+def data_efficiency_section(ctx: ReportContext) -> str:
+    """Success of the baseline (training seed 0) against demos per task, with intervals."""
+    from eril.reproduce import data_efficiency_points
+
+    points = []
+    for n in data_efficiency_points(ctx.config):
+        where = ctx.run if n == ctx.config.demos else ctx.run.data_efficiency(n)
+        evals = ctx.evals(layout.BASELINE, where)[:1]  # seed 0
+        if evals:
+            points.append((n, variant_figures(evals, ctx.tasks)))
+    if not points:
+        return f"## {ctx.title('Data efficiency')}\n\nnot evaluated.\n"
+    headers = ["Task", *[f"{n} demos" for n, _ in points]]
+    rows = [[paper_name(t), *[cell(f["per_task"][t]["success"]) for _, f in points]] for t in ctx.tasks]
+    rows.append([f"Average ({len(ctx.tasks)} tasks)", *[cell(f["success"]) for _, f in points]])
+    md = _write(
+        ctx,
+        "data_efficiency",
+        "Data efficiency: baseline success [%] against demos per task",
+        headers,
+        rows,
+        "Success of the baseline policy (training seed 0) trained on the first N demos of each task, 95 % intervals.",
+        "tab:data_efficiency",
+        1,
     )
-    shutil.copy(root / "reproduce_config.json", report / "reproduce_config.json")
+    _plot_data_efficiency(ctx.report / "data_efficiency.png", points, ctx.quick)
+    ctx.summary["data_efficiency"] = {str(n): f["success"].to_dict() for n, f in points}
+    episodes = ", ".join(f"{n} demos: {f['success'].n} episodes" for n, f in points)
+    return md + f"\nEpisodes behind each average: {episodes}.\n\n![data efficiency](data_efficiency.png)\n"
+
+
+def run_section(ctx: ReportContext, timings: dict) -> str:
+    lines = [f"- {k}: {v:.1f} s" for k, v in timings.items() if k.endswith("_s")]
+    if timings.get("evaluate_s") and timings.get("evaluate_episodes"):
+        rate = 60 * timings["evaluate_episodes"] / timings["evaluate_s"]
+        lines.append(
+            f"- evaluation: {timings['evaluate_episodes']:.0f} episodes, {rate:.0f} episodes/min "
+            "(episodes read back on a resume included)"
+        )
+    return (
+        "## Run\n\n"
+        + "\n".join(lines)
+        + "\n\nConfigs and seeds: `reproduce_config.json` (copied here), dataset `dataset/meta/info.json`, "
+        "every checkpoint's `config.json`, every evaluation's `eval_info.json` (per-episode records with "
+        "scene seeds and initial-state digests); `eril compare eval/A eval/B` redoes any paired comparison.\n"
+    )
+
+
+def write_report(config, root: Path, timings: dict) -> Path:
+    """Write every table, plot and ``README.md`` / ``summary.json`` into ``root/report``."""
+    run = RunLayout(root)
+    report = run.report
+    report.mkdir(parents=True, exist_ok=True)
+    ctx = ReportContext(config, run, report, list(config.tasks))
+    sections = [
+        header(ctx),
+        table1_predictor(ctx),
+        table2_main(ctx),
+        formulations_table(ctx),
+        table3_filtering(ctx),
+        lambda_table(ctx),
+        internal_table(ctx),
+        data_efficiency_section(ctx),
+        run_section(ctx, timings),
+    ]
+    shutil.copy(run.config, report / "reproduce_config.json")
     (report / "README.md").write_text("\n".join(sections))
     (report / "summary.json").write_text(
-        json.dumps(
-            {
-                "baseline": base,
-                "ours": ours,
-                "unfiltered": unf,
-                "internal": internal,
-                "average": {
-                    "success_base": avg_b_succ,
-                    "success_ours": avg_o_succ,
-                    "work_base": avg_b_work,
-                    "work_ours": avg_o_work,
-                    "reduction_pct": avg_red,
-                },
-                "timings": timings,
-            },
-            indent=2,
-        )
+        json.dumps({"quick": bool(config.quick), **ctx.summary, "timings": timings}, indent=2, default=_json_default)
     )
     return report
 
 
-def _plot_lambda(path: Path, points: list[tuple[str, float, float]]) -> None:
+def _json_default(value):
+    if isinstance(value, Estimate):
+        return value.to_dict()
+    raise TypeError(f"not JSON serialisable: {type(value)}")
+
+
+# ------------------------------------------------------------------ plots
+def _plot_lambda(path: Path, points: list[tuple[str, dict]], quick: bool) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 4), dpi=110)
-    works = [p[2] for p in points]
-    succ = [p[1] for p in points]
-    ax.scatter(works, succ, color="tab:blue")  # points, not a curve: lambdas are not ordered in work
-    for label, s, w in points:
-        ax.annotate(label, (w, s), textcoords="offset points", xytext=(5, 5), fontsize=8)
-    ax.set_xlabel("Work [J] (successful episodes, average over tasks)")
+    for label, f in points:
+        s, w = f["success"], f["work"]
+        if w is None:
+            continue
+        # points with both intervals, not a curve: lambdas are not ordered in work
+        ax.errorbar(
+            w.value,
+            s.value,
+            xerr=[[w.value - w.lo], [w.hi - w.value]],
+            yerr=[[s.value - s.lo], [s.hi - s.value]],
+            fmt="o",
+            color="tab:blue",
+            capsize=3,
+        )
+        ax.annotate(label, (w.value, s.value), textcoords="offset points", xytext=(5, 5), fontsize=8)
+    ax.set_xlabel("Work [J] (own successful episodes, average over tasks)")
     ax.set_ylabel("Success [%]")
-    ax.set_title("Energy weight: success vs work")
+    ax.set_title("Energy weight: success vs work (95 % intervals)" + (f"\n{SMOKE}" if quick else ""))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _plot_data_efficiency(path: Path, points: list[tuple[int, dict]], quick: bool) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4), dpi=110)
+    demos = [n for n, _ in points]
+    est = [f["success"] for _, f in points]
+    values = [e.value for e in est]
+    ax.errorbar(
+        demos,
+        values,
+        yerr=[[e.value - e.lo for e in est], [e.hi - e.value for e in est]],
+        fmt="o-",
+        color="tab:green",
+        capsize=3,
+        label="average over tasks (95 % interval)",
+    )
+    ax.set_xscale("log")
+    ax.set_xticks(demos, [str(n) for n in demos])
+    ax.set_ylim(0, 100)
+    ax.set_xlabel("demonstrations per task")
+    ax.set_ylabel("Success [%]")
+    ax.set_title("Baseline: success against demos" + (f"\n{SMOKE}" if quick else ""))
+    ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

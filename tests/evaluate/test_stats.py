@@ -109,3 +109,11 @@ def test_several_training_seeds_widen_the_interval():
 def test_intervals_are_reproducible():
     x = np.random.default_rng(3).normal(100, 10, 50)
     assert stats.mean_interval(x) == stats.mean_interval(x)
+
+
+def test_average_success_of_a_policy_that_never_succeeds_has_an_interval():
+    avg = stats.success_average({"a": [False] * 50, "b": [False] * 50})
+    assert avg.value == 0.0 and avg.lo == 0.0 and avg.hi > 2.0  # the bootstrap alone would say [0, 0]
+    some = stats.success_average({"a": [True] * 30 + [False] * 70, "b": [True] * 90 + [False] * 10})
+    boot = stats.task_average({"a": [True] * 30 + [False] * 70, "b": [True] * 90 + [False] * 10}, scale=100.0)
+    assert some.lo <= boot.lo and some.hi >= boot.hi and some.tasks == ("a", "b")
