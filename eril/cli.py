@@ -170,16 +170,28 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from eril.evaluate.compare import compare_paths
+
+    _, text = compare_paths(args.eval_a, args.eval_b, args.out)
+    print(text)
+    if args.out:
+        print(f"wrote {Path(args.out) / 'compare.md'} and compare.json")
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from eril.reproduce import ReproduceConfig, reproduce
     from eril.tasks.registry import parse_task_list
 
     if args.quick:
         config = ReproduceConfig.quick_config(
-            out=args.out or "runs/reproduce-quick", workers=args.workers, seed=args.seed
+            out=args.out or "runs/reproduce-quick", workers=args.workers, seed=args.seed, policy=args.policy
         )
     else:
-        config = ReproduceConfig(out=args.out or "runs/reproduce", workers=args.workers, seed=args.seed)
+        config = ReproduceConfig(
+            out=args.out or "runs/reproduce", workers=args.workers, seed=args.seed, policy=args.policy
+        )
     if args.tasks:
         config.tasks = parse_task_list(args.tasks)
     report = reproduce(config)
@@ -332,7 +344,16 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--workers", type=int, default=2)
     rep.add_argument("--seed", type=int, default=0)
     rep.add_argument("--tasks", default=None, help="subset of tasks (default: all 12)")
+    rep.add_argument("--policy", default=None, help="registered policy to behaviour-clone (default: the default)")
     rep.set_defaults(func=_cmd_reproduce)
+    cmp = sub.add_parser(
+        "compare",
+        help="paired comparison of two evaluations (same scenes): success and work differences with 95 % intervals",
+    )
+    cmp.add_argument("eval_a", help="eval_info.json of A, its directory, or a directory of seed_<s>/eval_info.json")
+    cmp.add_argument("eval_b", help="the same for B (reported as B - A)")
+    cmp.add_argument("--out", default=None, help="directory for compare.md and compare.json")
+    cmp.set_defaults(func=_cmd_compare)
     return parser
 
 
