@@ -113,7 +113,9 @@ def _cmd_train_predictor(args: argparse.Namespace) -> int:
 
     config = PredictorConfig(filtered=not args.unfiltered, seed=args.seed, max_epochs=args.max_epochs)
     tasks = parse_task_list(args.tasks) if args.tasks else None
-    train_predictors(args.dataset, args.out, tasks, config, ablation=args.ablation, shared=args.shared)
+    train_predictors(
+        args.dataset, args.out, tasks, config, ablation=args.ablation, shared=args.shared, overwrite=args.overwrite
+    )
     print((Path(args.out) / "table1.md").read_text())
     for name in ("ablation_filtering.md", "shared_vs_per_task.md"):
         if (Path(args.out) / name).exists():
@@ -142,7 +144,7 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
     tasks = parse_task_list(args.tasks) if args.tasks else None
     config = FinetuneConfig(lam=args.lam, max_epochs=args.max_epochs, seed=args.seed)
     predictor_dir = Path(args.predictor) / ("unfiltered" if args.unfiltered_predictor else "filtered")
-    print(finetune_policies(args.dataset, args.policy, predictor_dir, args.out, tasks, config))
+    print(finetune_policies(args.dataset, args.policy, predictor_dir, args.out, tasks, config, args.overwrite))
     print(f"fine-tuned policies in {args.out}/<task>")
     return 0
 
@@ -310,6 +312,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--shared", action="store_true", help="also train one shared model with a task embedding")
     tp.add_argument("--max-epochs", type=int, default=3000)
     tp.add_argument("--seed", type=int, default=0)
+    tp.add_argument(
+        "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"
+    )
     tp.set_defaults(func=_cmd_train_predictor)
     tpol = sub.add_parser("train-policy", help="behaviour-clone the built-in keyframe policy, one per task")
     tpol.add_argument("dataset")
@@ -328,6 +333,11 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--unfiltered-predictor", action="store_true", help="use the predictor trained without HDBSCAN")
     ft.add_argument("--max-epochs", type=int, default=300)
     ft.add_argument("--seed", type=int, default=0)
+    ft.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="retrain checkpoints in --out made from other policies, predictors, data or settings",
+    )
     ft.set_defaults(func=_cmd_finetune)
     ev = sub.add_parser("evaluate", help="roll out policies (one per task) on fresh seeds: success and work")
     ev.add_argument("--policy", required=True, help="directory with one policy checkpoint per task")
@@ -363,7 +373,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except ErilError as exc:
+        # One line that names the file and says what to do; no traceback for a user's input.
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        # A path that cannot be written or read (a file where a directory is wanted, no
+        # permission, a full disk): the message names the path.
+        print(f"error: {exc.filename or ''}: {exc.strerror or exc}".replace("error: : ", "error: "), file=sys.stderr)
         return 2
 
 

@@ -60,14 +60,15 @@ def frame_fingerprint(frame: Any) -> str:
     for name in sorted(frame.columns, key=str):
         column = frame[name]
         h.update(f"\0{name}\0{column.dtype}\0".encode())
-        if column.dtype == object:
-            for value in column:
+        values = column.to_numpy()
+        if values.dtype.kind not in "biufcmM":  # objects, strings (pandas' str dtype): hash values, not pointers
+            for value in values:
                 if isinstance(value, (list, tuple, np.ndarray)):
                     h.update(b"a" + np.asarray(value, dtype=np.float64).tobytes())
                 else:
                     h.update(b"s" + repr(value).encode() + b"\0")
         else:
-            h.update(np.ascontiguousarray(column.to_numpy()).tobytes())
+            h.update(np.ascontiguousarray(values).tobytes())
     return h.hexdigest()
 
 
@@ -123,6 +124,13 @@ def checkpoint_done(directory: str | Path, **expected: object) -> bool:
     return meta is not None and all(meta.get(key) == value for key, value in expected.items())
 
 
+def _short(value: object) -> str:
+    """repr, with digests cut to 12 characters (messages stay one readable line)."""
+    if isinstance(value, str) and len(value) >= 40:
+        return repr(value[:12] + "...")
+    return repr(value)
+
+
 def _differences(meta: dict, expected: dict) -> list[str]:
     out = []
     for key, value in expected.items():
@@ -131,13 +139,13 @@ def _differences(meta: dict, expected: dict) -> list[str]:
             continue
         if isinstance(old, dict) and isinstance(value, dict):
             parts = [
-                f"{k}: {old.get(k)!r} -> {value.get(k)!r}"
+                f"{k}: {_short(old.get(k))} -> {_short(value.get(k))}"
                 for k in sorted(set(old) | set(value), key=str)
                 if old.get(k) != value.get(k)
             ]
             out.append(f"{key} ({', '.join(parts)})")
         else:
-            out.append(f"{key}: {old!r} -> {value!r}")
+            out.append(f"{key}: {_short(old)} -> {_short(value)}")
     return out
 
 

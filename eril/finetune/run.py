@@ -1,34 +1,90 @@
-"""``eril finetune``: fine-tune each task's pretrained policy with its frozen predictor."""
+"""``eril finetune``: fine-tune each task's pretrained policy with its frozen predictor.
+
+Resuming skips a task only if its checkpoint was fine-tuned from the same inputs: the same
+settings, the same training rows, and the same pretrained policy and predictor *by content*
+(sha256 of their weights and config), not by path, so a predictor retrained in place is noticed.
+A checkpoint made from other inputs is refused unless ``overwrite``.
+"""
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict
+import math
+from dataclasses import asdict, fields
 from pathlib import Path
 
 from tqdm import tqdm
 
 from eril.data.dataset import load_key_actions
+from eril.errors import ConfigError, ErilError
 from eril.finetune.finetune import FinetuneConfig, finetune_policy
 from eril.policy.checkpoint import load_policy, save_policy
-from eril.predictor.checkpoint import load_predictor
+from eril.predictor.checkpoint import load_predictor, read_config
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
-from eril.resume import checkpoint_done
+from eril.resume import check_or_retrain, file_digest, frame_fingerprint
 
 
-def finetune_task(frame, task: str, pretrained: Path, predictor_dir: Path, directory: Path, config: FinetuneConfig):
+class CheckpointTaskError(ErilError):
+    """A checkpoint trained for another task than the one it is used for."""
+
+
+def validate_finetune_config(config: FinetuneConfig) -> None:
+    """Refuse settings that would fine-tune nonsense (``--lam nan``, ``--lam -100``, ``--max-epochs 0``)."""
+    values = {f.name: getattr(config, f.name) for f in fields(config)}
+    lam = values.get("lam")
+    if lam is not None and not (isinstance(lam, (int, float)) and math.isfinite(lam) and lam >= 0):
+        raise ConfigError(f"--lam must be a finite number >= 0 (the paper: 10), got {lam!r}")
+    for name in ("max_epochs", "patience", "batch_size", "threads"):
+        value = values.get(name)
+        if name in values and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            flag = "--max-epochs" if name == "max_epochs" else name
+            raise ConfigError(f"fine-tuning {flag} must be an integer of at least 1, got {value!r}")
+    if "lr" in values and not (math.isfinite(values["lr"]) and values["lr"] > 0):
+        raise ConfigError(f"fine-tuning lr must be a finite number > 0, got {values['lr']!r}")
+    for name in ("warmup_fraction", "val_fraction"):
+        if name in values and not (0 <= values[name] < 1):
+            raise ConfigError(f"fine-tuning {name} must be in [0, 1), got {values[name]!r}")
+
+
+def checkpoint_digest(directory: Path) -> str:
+    """sha256 over a checkpoint's weights and config.json: its identity, wherever it lives."""
+    return file_digest(directory / "model.safetensors") + ":" + file_digest(directory / "config.json")
+
+
+def finetune_task(
+    frame,
+    task: str,
+    pretrained: Path,
+    predictor_dir: Path,
+    directory: Path,
+    config: FinetuneConfig,
+    overwrite: bool = False,
+):
     """Fine-tune the policy at ``pretrained`` with the predictor at ``predictor_dir`` into
-    ``directory``, unless it is there with these settings; returns the fine-tuning record."""
-    if not checkpoint_done(directory, finetune_config=asdict(config), predictor=str(predictor_dir)):
-        policy, _ = load_policy(pretrained)
-        predictor, _ = load_predictor(predictor_dir)
-        tuned, record = finetune_policy(policy, predictor, frame[frame["task"] == task], config)
+    ``directory``, unless it is there from these inputs and settings; returns the fine-tuning record."""
+    validate_finetune_config(config)
+    rows = frame[frame["task"] == task]
+    # Loading first: a missing, damaged or other-task checkpoint is refused before any digest.
+    policy, policy_meta = load_policy(pretrained)
+    if policy_meta.get("task") not in (None, task):
+        raise CheckpointTaskError(
+            f"{pretrained}: this policy was trained for {policy_meta.get('task')!r}, not {task!r}; "
+            f"use the pretrained policy of {task!r}"
+        )
+    predictor, _ = load_predictor(predictor_dir, task=task)
+    key = {
+        "finetune_config": asdict(config),
+        "data": frame_fingerprint(rows),
+        "pretrained_digest": checkpoint_digest(Path(pretrained)),
+        "predictor_digest": checkpoint_digest(Path(predictor_dir)),
+    }
+    if not check_or_retrain(directory, key, overwrite=overwrite):
+        tuned, record = finetune_policy(policy, predictor, rows, config)
         extra = {"task": task, "pretrained": str(pretrained), "predictor": str(predictor_dir)}
-        save_policy(tuned, directory, {**extra, "finetune_config": asdict(config), "finetune": record})
+        save_policy(tuned, directory, {**extra, **key, "finetune": record})
         history = {k: v for k, v in record["history"].items() if k in ("val_task", "val_energy")}
         training_curves(directory / "curve.png", history, f"{task}: fine-tuning, lambda={config.lam:g}")
-    return json.loads((directory / "config.json").read_text())["finetune"]
+    return read_config(directory / "config.json")["finetune"]
 
 
 def finetune_policies(
@@ -38,15 +94,19 @@ def finetune_policies(
     out: str | Path,
     tasks: list[str] | None = None,
     config: FinetuneConfig | None = None,
+    overwrite: bool = False,
 ) -> str:
     """``policy_dir/<task>`` + ``predictor_dir/<task>`` -> ``out/<task>`` (resumable); returns a table."""
     config = config or FinetuneConfig()
+    validate_finetune_config(config)
     out = Path(out)
     frame = load_key_actions(dataset, tasks)
     tasks = tasks or sorted(frame["task"].unique())
     rows = []
     for task in tqdm(tasks, desc=f"fine-tuning (lambda={config.lam:g})", leave=False):
-        record = finetune_task(frame, task, Path(policy_dir) / task, Path(predictor_dir) / task, out / task, config)
+        record = finetune_task(
+            frame, task, Path(policy_dir) / task, Path(predictor_dir) / task, out / task, config, overwrite
+        )
         before, after = record["val_before"], record["val_after"]
         rows.append([paper_name(task), before["task"], after["task"], before["energy"], after["energy"]])
     table = markdown_table(["Task", "val L_task before", "after", "val L_energy before", "after"], rows, digits=4)

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, replace
+import math
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -11,32 +12,75 @@ import pandas as pd
 from tqdm import tqdm
 
 from eril.data.dataset import load_key_actions
-from eril.predictor.checkpoint import save_predictor
+from eril.errors import ConfigError
+from eril.predictor.checkpoint import read_config, save_predictor
 from eril.predictor.train import PredictorConfig, task_rows, train_predictor
 from eril.report.plots import training_curves
 from eril.report.tables import latex_table, markdown_table, paper_name
-from eril.resume import checkpoint_done
+from eril.resume import check_or_retrain, dataset_fingerprint, frame_fingerprint
+
+_POSITIVE_INTS = ("batch_size", "max_epochs", "patience", "hidden", "layers", "threads")
 
 
-def train_task_predictor(rows, tasks: list[str], directory: Path, config: PredictorConfig, title: str) -> dict:
+def validate_predictor_config(config: PredictorConfig) -> None:
+    """Refuse settings that would train nothing or nonsense (e.g. ``--max-epochs 0``): ConfigError."""
+    values = {f.name: getattr(config, f.name) for f in fields(config)}
+    for name in _POSITIVE_INTS:
+        value = values.get(name)
+        if name in values and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            flag = "--max-epochs" if name == "max_epochs" else name
+            raise ConfigError(f"predictor {flag} must be an integer of at least 1, got {value!r}")
+    for name in ("lr", "huber_delta"):
+        if name in values and not (math.isfinite(values[name]) and values[name] > 0):
+            raise ConfigError(f"predictor {name} must be a finite number > 0, got {values[name]!r}")
+    if "weight_decay" in values and not (math.isfinite(values["weight_decay"]) and values["weight_decay"] >= 0):
+        raise ConfigError(f"predictor weight_decay must be finite and >= 0, got {values['weight_decay']!r}")
+    val, test = values.get("val_fraction", 0.15), values.get("test_fraction", 0.15)
+    if not (0 < val < 1 and 0 < test < 1 and val + test < 1):
+        raise ConfigError(
+            f"predictor val_fraction and test_fraction must be in (0, 1) with a sum < 1, got {val}, {test}"
+        )
+
+
+def predictor_key(rows, tasks: list[str], config: PredictorConfig) -> dict:
+    """The resume key of a predictor: its settings, its tasks and the identity of its training rows."""
+    return {"train": asdict(config), "tasks": list(tasks), "data": frame_fingerprint(rows)}
+
+
+def train_task_predictor(
+    rows, tasks: list[str], directory: Path, config: PredictorConfig, title: str, overwrite: bool = False
+) -> dict:
     """Train one predictor (``tasks`` = one task, or several for a shared one) into ``directory``,
-    unless it is there already with these settings; returns its per-task test metrics."""
-    if not checkpoint_done(directory, train=asdict(config)):
+    unless it is there already from these rows and settings; returns its per-task test metrics.
+
+    A complete checkpoint there from other rows (another dataset, a re-filtered one) or other
+    settings is refused (:class:`eril.errors.ResumeError`) unless ``overwrite``.
+    """
+    validate_predictor_config(config)
+    key = predictor_key(rows, tasks, config)
+    if not check_or_retrain(directory, key, overwrite=overwrite):
         result = train_predictor(rows, config, tasks, shared=len(tasks) > 1)
-        save_predictor(result.model, directory, {"tasks": tasks, "train": asdict(config), "metrics": result.metrics})
+        extra = {k: v for k, v in key.items() if k != "tasks"}
+        save_predictor(result.model, directory, {**extra, "metrics": result.metrics}, tasks=tasks)
         training_curves(directory / "curve.png", result.history, title, result.best_epoch)
-    return json.loads((directory / "config.json").read_text())["metrics"]
+    return read_config(directory / "config.json")["metrics"]
 
 
-def _train_variant(frame, tasks, out: Path, config: PredictorConfig, shared: bool) -> dict[str, dict]:
+def _train_variant(
+    frame, tasks, out: Path, config: PredictorConfig, shared: bool, overwrite: bool = False
+) -> dict[str, dict]:
     variant = "filtered" if config.filtered else "unfiltered"
     if shared:
         rows = pd.concat([task_rows(frame, t) for t in tasks])
-        return train_task_predictor(rows, tasks, out / variant / "shared", config, f"shared predictor ({variant})")
+        return train_task_predictor(
+            rows, tasks, out / variant / "shared", config, f"shared predictor ({variant})", overwrite
+        )
     metrics: dict[str, dict] = {}
     for task in tqdm(tasks, desc=f"predictors ({variant})", leave=False):
         metrics.update(
-            train_task_predictor(task_rows(frame, task), [task], out / variant / task, config, f"{task} ({variant})")
+            train_task_predictor(
+                task_rows(frame, task), [task], out / variant / task, config, f"{task} ({variant})", overwrite
+            )
         )
     return metrics
 
@@ -54,20 +98,35 @@ def train_predictors(
     config: PredictorConfig | None = None,
     ablation: bool = False,
     shared: bool = False,
+    overwrite: bool = False,
 ) -> dict:
-    """Train (or resume) the predictors; write checkpoints, curves, tables and metrics."""
+    """Train (or resume) the predictors; write checkpoints, curves, tables and metrics.
+
+    Resuming skips a checkpoint only if it was trained from the same rows with the same
+    settings; one from another dataset or other settings is refused unless ``overwrite``.
+    """
     config = config or PredictorConfig()
+    validate_predictor_config(config)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a directory")
     frame = load_key_actions(dataset, tasks)
     tasks = tasks or sorted(frame["task"].unique())
+    out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(
         json.dumps(
-            {"dataset": str(dataset), "tasks": tasks, "ablation": ablation, "shared": shared, "config": asdict(config)},
+            {
+                "dataset": str(dataset),
+                "dataset_fingerprint": dataset_fingerprint(dataset, tasks),
+                "tasks": tasks,
+                "ablation": ablation,
+                "shared": shared,
+                "config": asdict(config),
+            },
             indent=2,
         )
     )
-    results = {"main": _train_variant(frame, tasks, out, config, shared=False)}
+    results = {"main": _train_variant(frame, tasks, out, config, shared=False, overwrite=overwrite)}
     main_name = "filtered" if config.filtered else "unfiltered"
     headers = ["Task", "MAE [J]", "Rel. [%]"]
     rows = accuracy_rows(results["main"])
@@ -86,7 +145,7 @@ def train_predictors(
     )
     if ablation:
         other = replace(config, filtered=not config.filtered)
-        results["ablation"] = _train_variant(frame, tasks, out, other, shared=False)
+        results["ablation"] = _train_variant(frame, tasks, out, other, shared=False, overwrite=overwrite)
         filt, unfilt = (
             (results["main"], results["ablation"]) if config.filtered else (results["ablation"], results["main"])
         )
@@ -107,7 +166,7 @@ def train_predictors(
             )
         )
     if shared:
-        results["shared"] = _train_variant(frame, tasks, out, config, shared=True)
+        results["shared"] = _train_variant(frame, tasks, out, config, shared=True, overwrite=overwrite)
         sh_rows = [[paper_name(t), results["main"][t]["mae_J"], results["shared"][t]["mae_J"]] for t in tasks]
         sh_rows.append(["Average", float(np.mean([r[1] for r in sh_rows])), float(np.mean([r[2] for r in sh_rows]))])
         (out / "shared_vs_per_task.md").write_text(
