@@ -131,8 +131,9 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     from eril.tasks.registry import parse_task_list
 
     tasks = parse_task_list(args.tasks) if args.tasks else None
-    print(train_policies(args.dataset, args.out, tasks, BCConfig(seed=args.seed, max_epochs=args.max_epochs)))
-    print(f"policies in {args.out}/<task>")
+    config = BCConfig(policy=args.policy, seed=args.seed, max_epochs=args.max_epochs)
+    print(train_policies(args.dataset, args.out, tasks, config))
+    print(f"{args.policy} policies in {args.out}/<task>")
     return 0
 
 
@@ -316,10 +317,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"
     )
     tp.set_defaults(func=_cmd_train_predictor)
-    tpol = sub.add_parser("train-policy", help="behaviour-clone the built-in keyframe policy, one per task")
+    from eril.policy import DEFAULT_POLICY, registered_policies
+
+    tpol = sub.add_parser("train-policy", help="behaviour-clone a registered keyframe policy, one per task")
     tpol.add_argument("dataset")
     tpol.add_argument("--out", required=True)
     tpol.add_argument("--tasks", default=None)
+    tpol.add_argument(
+        "--policy",
+        default=DEFAULT_POLICY,
+        choices=registered_policies(),
+        help=f"registered policy (eril/policy/<name>/): {', '.join(registered_policies())}; default {DEFAULT_POLICY}",
+    )
     tpol.add_argument("--max-epochs", type=int, default=1500)
     tpol.add_argument("--seed", type=int, default=0)
     tpol.set_defaults(func=_cmd_train_policy)

@@ -8,14 +8,19 @@ from eril.policy.base import PolicyOutput
 from eril.predictor.model import EnergyPredictor
 
 
+def predicted_work(predictor: EnergyPredictor, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """E_hat = g(s_k, a_hat_k, k) [J], (B,): differentiable in the policy's action."""
+    extra = output.features if predictor.config.get("extra_dim") else None  # internal-features ablation
+    kwargs = {"extra": extra}
+    if predictor.config.get("task_state_dim"):  # a predictor that also reads the object state
+        kwargs["task_state"] = batch["task_state"]
+    return predictor(batch["robot_state"], output.as_action(), batch["k"].to(batch["robot_state"].dtype), **kwargs)
+
+
 def energy_loss(predictor: EnergyPredictor, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> torch.Tensor:
     """L_energy = mean over the batch of (E_hat - E_min) / (E_max - E_min), E_hat = g(s_k, a_hat_k, k).
 
     Gradients flow into the policy's action (position, quaternion, soft flags), never into the
     predictor: freeze it first (:meth:`EnergyPredictor.freeze`).
     """
-    extra = output.features if predictor.config.get("extra_dim") else None  # internal-features ablation
-    predicted = predictor(
-        batch["robot_state"], output.as_action(), batch["k"].to(batch["robot_state"].dtype), extra=extra
-    )
-    return predictor.normalized_energy(predicted).mean()
+    return predictor.normalized_energy(predicted_work(predictor, output, batch)).mean()

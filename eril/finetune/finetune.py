@@ -1,32 +1,54 @@
 """``eril finetune``: fine-tune a pretrained policy with the frozen energy predictor.
 
-L_total = L_task + lambda * (E_hat - E_min) / (E_max - E_min), lambda = 10 in the paper. LAMB
-(pytorch-optimizer's maintained implementation), lr 1e-4, linear warm-up then cosine
-annealing (torch's schedulers), early stopping on the validation episodes' L_total. Only the
-policy's parameters change. With lambda = 0 (or no predictor) this is plain imitation.
+The paper's formulation ("fixed"): L_total = L_task + lambda * (E_hat - E_min) / (E_max - E_min),
+lambda = 10, E_min / E_max the whole training label range. Normalised by a range of ~60 J, a
+fixed lambda moves the optimum of imitation + energy by about a millimetre (measured), so three
+other formulations go through the same loop:
+
+- ``per_waypoint``: the same, normalised per key-action index k by that key action's own range
+  of measured work (expert and counterfactual executions: how much work a change of this very
+  action can save), so that every key action's term has the same leverage.
+- ``projected``: the energy gradient's component against the imitation gradient is removed
+  before the step (a PCGrad / PEGrad-style projection): the energy term may move the policy only
+  in directions that do not undo imitation, so lambda can be large.
+- ``constrained``: minimise normalised predicted work subject to L_task <= (1 + budget) *
+  L_task of the pretrained policy, as a Lagrangian with a multiplier mu on the imitation loss
+  updated by dual ascent (lambda is the initial 1 / mu): the success-constrained lambda the
+  paper names as future work.
+
+LAMB (pytorch-optimizer), lr 1e-4, linear warm-up then cosine annealing (torch's schedulers),
+early stopping on the validation episodes' L_total. Only the policy's parameters change. With
+lambda = 0 (or no predictor) every formulation is plain imitation.
 """
 
 from __future__ import annotations
 
 import copy
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
+import numpy as np
 import pandas as pd
 import torch
 from pytorch_optimizer import Lamb
 
 from eril.early_stopping import EarlyStopping
-from eril.finetune.energy import energy_loss
+from eril.errors import ErilError
+from eril.finetune.energy import energy_loss, predicted_work
 from eril.policy.base import KeyframePolicy
-from eril.policy.data import index_batch, policy_batch
+from eril.policy.data import expert_rows, index_batch, policy_batch
 from eril.policy.train import split_train_val
 from eril.predictor.model import EnergyPredictor
+
+FORMULATIONS = ("fixed", "per_waypoint", "projected", "constrained")
 
 
 @dataclass
 class FinetuneConfig:
     lam: float = 10.0
+    formulation: str = "fixed"  # one of FORMULATIONS
+    budget: float = 0.5  # constrained: allowed relative increase of L_task over the pretrained policy's
+    dual_lr: float = 0.05  # constrained: step of the multiplier's dual ascent (per optimiser step)
     lr: float = 1e-4
     weight_decay: float = 1e-4
     batch_size: int = 64
@@ -36,40 +58,84 @@ class FinetuneConfig:
     val_fraction: float = 0.15
     seed: int = 0
     threads: int = 1
-    # Imitation loss weight of rotation during fine-tuning: a 5 deg error costs as much as the
-    # whole energy range would at lambda = 1 (see StateMLPPolicy). None keeps the policy's own.
+    # Imitation loss weight of rotation during fine-tuning: a 5 deg error costs as much as 1 cm
+    # (see StateMLPPolicy). None keeps the policy's own.
     rotation_scale_deg: float | None = 5.0
 
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.lam) or self.lam < 0:
+            raise ErilError(f"lambda must be a finite number >= 0, got {self.lam}")
+        if self.formulation not in FORMULATIONS:
+            raise ErilError(f"unknown fine-tuning formulation {self.formulation!r}; choose from {list(FORMULATIONS)}")
+        if not math.isfinite(self.budget) or self.budget < 0:
+            raise ErilError(f"budget must be a finite number >= 0, got {self.budget}")
+        if self.max_epochs < 1:
+            raise ErilError(f"max_epochs must be at least 1, got {self.max_epochs}")
+        if self.lr <= 0 or not math.isfinite(self.lr):
+            raise ErilError(f"lr must be a positive number, got {self.lr}")
 
-def _losses(policy, predictor, batch, lam):
-    output = policy(batch)
-    task_loss, _ = policy.imitation_loss(output, batch)
-    if predictor is None or lam == 0.0:
-        return task_loss, task_loss, torch.zeros(())
-    e_loss = energy_loss(predictor, output, batch)
-    return task_loss + lam * e_loss, task_loss, e_loss
+
+def work_range_per_k(rows: pd.DataFrame, max_k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """E_min[k], E_max[k] [J]: the measured work range of each key-action index (all executions)."""
+    work = rows["action_work"].to_numpy(dtype=np.float64)
+    k = rows["k"].to_numpy()
+    finite = np.isfinite(work)
+    lo, hi = np.full(max_k, np.nan), np.full(max_k, np.nan)
+    for i in range(max_k):
+        sel = finite & (k == i)
+        if sel.any():
+            lo[i], hi[i] = work[sel].min(), work[sel].max()
+    # Indices never executed in the data fall back to the whole range.
+    lo = np.where(np.isnan(lo), np.nanmin(work[finite]), lo)
+    hi = np.where(np.isnan(hi), np.nanmax(work[finite]), hi)
+    return torch.tensor(lo, dtype=torch.float32), torch.tensor(hi, dtype=torch.float32)
+
+
+class _Objective:
+    """The energy part of a formulation: the normalised predicted work of a batch."""
+
+    def __init__(self, predictor: EnergyPredictor, config: FinetuneConfig, rows: pd.DataFrame, max_k: int):
+        self.predictor, self.config = predictor, config
+        if config.formulation == "per_waypoint":
+            self.lo, self.hi = work_range_per_k(rows, max_k)
+
+    def __call__(self, output, batch) -> torch.Tensor:
+        if self.config.formulation != "per_waypoint":
+            return energy_loss(self.predictor, output, batch)
+        k = batch["k"].long().clamp(0, len(self.lo) - 1)
+        lo, hi = self.lo[k], self.hi[k]
+        return ((predicted_work(self.predictor, output, batch) - lo) / (hi - lo).clamp_min(1e-3)).mean()
 
 
 def finetune_policy(
     policy: KeyframePolicy, predictor: EnergyPredictor | None, rows: pd.DataFrame, config: FinetuneConfig
 ) -> tuple[KeyframePolicy, dict]:
-    """Fine-tune a copy of ``policy`` on the successful key actions in ``rows``."""
+    """Fine-tune a copy of ``policy`` on the successful expert key actions in ``rows``.
+
+    ``rows`` may hold counterfactual executions: they are never imitated, but the
+    ``per_waypoint`` formulation takes its per-key-action work ranges from them.
+    """
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     policy = copy.deepcopy(policy)
-    if config.rotation_scale_deg is not None and isinstance(getattr(policy, "config", None), dict):
-        policy.config["rotation_scale_deg"] = config.rotation_scale_deg
-    if predictor is not None:
+    if config.rotation_scale_deg is not None and hasattr(policy.config, "rotation_scale_deg"):
+        policy.config = replace(policy.config, rotation_scale_deg=config.rotation_scale_deg)
+    use_energy = predictor is not None and config.lam > 0.0
+    objective = None
+    if use_energy:
         predictor = copy.deepcopy(predictor).freeze()
-    rows = rows[rows["episode_success"]]
+        all_rows = rows[rows["episode_success"].astype(bool)]
+        objective = _Objective(predictor, config, all_rows, policy.config.max_key_actions)
+    rows = expert_rows(rows)
     train_ids, val_ids = split_train_val(rows["episode"].to_numpy(), config.val_fraction, config.seed)
-    train = policy_batch(rows[rows["episode"].isin(train_ids)])
-    val = policy_batch(rows[rows["episode"].isin(val_ids)])
+    train = policy_batch(rows[rows["episode"].isin(train_ids)], policy.config)
+    val = policy_batch(rows[rows["episode"].isin(val_ids)], policy.config)
     n = train["action"].shape[0]
     steps_per_epoch = math.ceil(n / config.batch_size)
     total_steps = steps_per_epoch * config.max_epochs
     warmup = max(1, int(config.warmup_fraction * total_steps))
-    optimizer = Lamb(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    params = [p for p in policy.parameters() if p.requires_grad]
+    optimizer = Lamb(params, lr=config.lr, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.SequentialLR(
         optimizer,
         [
@@ -80,32 +146,76 @@ def finetune_policy(
     )
     generator = torch.Generator().manual_seed(config.seed)
 
+    def losses(batch) -> tuple[torch.Tensor, torch.Tensor]:
+        output = policy(batch)
+        task_loss, _ = policy.imitation_loss(output, batch)
+        e_loss = objective(output, batch) if use_energy else torch.zeros(())
+        return task_loss, e_loss
+
+    # The constrained form's budget: the pretrained policy's training imitation loss.
+    policy.eval()
+    with torch.no_grad():
+        budget = (1.0 + config.budget) * float(losses(train)[0])
+    mu = 1.0 / config.lam if use_energy else 1.0  # Lagrange multiplier on L_task (constrained)
+
+    def total(task_loss: torch.Tensor, e_loss: torch.Tensor) -> torch.Tensor:
+        if not use_energy:
+            return task_loss
+        if config.formulation == "constrained":
+            return e_loss + mu * (task_loss - budget)
+        return task_loss + config.lam * e_loss
+
     def validate() -> tuple[float, float, float]:
         policy.eval()
         with torch.no_grad():
-            total, task, energy = _losses(policy, predictor, val, config.lam)
-        return float(total), float(task), float(energy)
+            task_loss, e_loss = losses(val)
+        if config.formulation == "constrained" and use_energy:
+            # Model selection for the constrained form: predicted work among the epochs that keep
+            # the imitation budget on validation (a violation counts as its excess, heavily).
+            value = float(e_loss) + 1e3 * max(0.0, float(task_loss) - budget)
+        else:
+            value = float(total(task_loss, e_loss))
+        return value, float(task_loss), float(e_loss)
 
-    history: dict[str, list[float]] = {"val_total": [], "val_task": [], "val_energy": [], "train_total": []}
-    stopper = EarlyStopping(policy, config.patience, min_delta=1e-7, initial=validate()[0])
+    history: dict[str, list[float]] = {"val_total": [], "val_task": [], "val_energy": [], "train_total": [], "mu": []}
     start_val = validate()
+    stopper = EarlyStopping(policy, config.patience, min_delta=1e-7, initial=start_val[0])
+    projections = 0
     for epoch in range(config.max_epochs):
         policy.train()
         order = torch.randperm(n, generator=generator)
         running = 0.0
         for start in range(0, n, config.batch_size):
             batch = index_batch(train, order[start : start + config.batch_size])
-            total, _, _ = _losses(policy, predictor, batch, config.lam)
+            task_loss, e_loss = losses(batch)
             optimizer.zero_grad(set_to_none=True)
-            total.backward()
+            if use_energy and config.formulation == "projected":
+                g_task = torch.autograd.grad(task_loss, params, retain_graph=True, allow_unused=True)
+                g_energy = torch.autograd.grad(e_loss, params, allow_unused=True)
+                g_task = [torch.zeros_like(p) if g is None else g for p, g in zip(params, g_task, strict=True)]
+                g_energy = [torch.zeros_like(p) if g is None else g for p, g in zip(params, g_energy, strict=True)]
+                dot = sum((a * b).sum() for a, b in zip(g_task, g_energy, strict=True))
+                if dot < 0:  # conflict: drop the energy gradient's component along -g_task
+                    norm2 = sum((a * a).sum() for a in g_task).clamp_min(1e-12)
+                    g_energy = [e - dot / norm2 * t for t, e in zip(g_task, g_energy, strict=True)]
+                    projections += 1
+                for p, t, e in zip(params, g_task, g_energy, strict=True):
+                    p.grad = t + config.lam * e
+                value = task_loss + config.lam * e_loss
+            else:
+                value = total(task_loss, e_loss)
+                value.backward()
             optimizer.step()
             scheduler.step()
-            running += total.item() * batch["action"].shape[0]
+            if use_energy and config.formulation == "constrained":
+                mu = max(0.0, mu + config.dual_lr * (float(task_loss) - budget))
+            running += float(value) * batch["action"].shape[0]
         v_total, v_task, v_energy = validate()
         history["train_total"].append(running / n)
         history["val_total"].append(v_total)
         history["val_task"].append(v_task)
         history["val_energy"].append(v_energy)
+        history["mu"].append(mu)
         if stopper.step(v_total, epoch):
             break
     stopper.restore()
@@ -116,5 +226,7 @@ def finetune_policy(
         "best_epoch": stopper.best_epoch,
         "val_before": dict(zip(("total", "task", "energy"), start_val, strict=True)),
         "val_after": dict(zip(("total", "task", "energy"), end_val, strict=True)),
+        "task_budget": budget,
+        "projected_steps": projections,
     }
     return policy, record

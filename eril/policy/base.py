@@ -1,25 +1,72 @@
-"""The keyframe-policy interface.
+"""The keyframe-policy interface, in LeRobot's shape: a typed configuration and a model.
 
 Anything that maps observations to a differentiable 9-D key action can be fine-tuned with the
-energy regulariser: a state-based MLP (built in), a visual RVT-style policy, or an adapter
-around RVT-2. The regulariser only calls :meth:`KeyframePolicy.forward`,
+energy regulariser: the state policies in this package, a visual RVT-style policy, or an
+adapter around RVT-2. The regulariser only calls :meth:`KeyframePolicy.forward`,
 :meth:`KeyframePolicy.imitation_loss` and :meth:`PolicyOutput.as_action`.
 
-A batch is a dict of tensors:
+Every policy lives in ``eril/policy/<name>/`` as ``configuration_<name>.py`` (a
+:class:`PolicyConfig` subclass: its sizes and the inputs it declares) and ``modeling_<name>.py``
+(a :class:`KeyframePolicy` subclass); :mod:`eril.policy.factory` finds the folders. A batch is
+a dict of tensors, built from the inputs the config declares (:mod:`eril.policy.data`):
+
 - ``robot_state`` (B, 21): s_k (q, qd, TCP xyz, TCP quaternion xyzw)
-- ``task_state`` (B, D): the task's low-dimensional object state
+- ``task_state`` (B, D): the task's low-dimensional object state (names in the config)
 - ``variation`` (B,) long, ``k`` (B,) long: variation index and key-action index
+- ``<camera>_rgb`` (B, H, W, 3) uint8 and ``<camera>_depth`` (B, H, W) float [m], per declared camera
 - ``action`` (B, 9): the expert key action a*_k (training only)
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import torch
 from torch import nn
+
+from eril.errors import ErilError
+
+MAX_KEY_ACTIONS = 25  # RLBench's episode limit: key-action indices are 0..24
+STATE_INPUTS = ("robot_state", "task_state", "variation", "k")
+
+
+class PolicyConfigError(ErilError):
+    """A policy configuration that cannot describe a policy (unknown input, bad size)."""
+
+
+@dataclass
+class PolicyConfig:
+    """What every policy declares: the task it is for and the inputs it reads.
+
+    Subclasses add their sizes and set ``type`` (the registered name, e.g. ``"state_mlp"``).
+    """
+
+    type: ClassVar[str] = ""
+
+    task: str = ""
+    num_variations: int = 1
+    task_state_names: list[str] = field(default_factory=list)  # one per entry of task_state
+    inputs: list[str] = field(default_factory=lambda: list(STATE_INPUTS))
+    cameras: list[str] = field(default_factory=list)  # camera names whose images the policy reads
+    max_key_actions: int = MAX_KEY_ACTIONS
+
+    def __post_init__(self) -> None:
+        unknown = [i for i in self.inputs if i not in STATE_INPUTS]
+        if unknown:
+            raise PolicyConfigError(f"unknown policy inputs {unknown}; known: {list(STATE_INPUTS)} (+ cameras)")
+        if self.num_variations < 1:
+            raise PolicyConfigError(f"num_variations must be at least 1, got {self.num_variations}")
+
+    @property
+    def task_state_dim(self) -> int:
+        return len(self.task_state_names)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
 
 
 @dataclass
@@ -31,6 +78,7 @@ class PolicyOutput:
     gripper_logit: torch.Tensor  # (B,) logit of "gripper open"
     collision_logit: torch.Tensor  # (B,) logit of "ignore collisions"
     features: torch.Tensor | None = None  # (B, H) the policy's last hidden features
+    extras: dict | None = None  # what a policy's own imitation loss needs (e.g. every frame's prediction)
 
     def as_action(self) -> torch.Tensor:
         """(B, 9) action for the energy predictor: flags as probabilities (soft, differentiable)."""
@@ -58,8 +106,27 @@ class PolicyOutput:
             ).numpy()
 
 
+def rotation_weight(rotation_scale_deg: float | None) -> float:
+    """Weight of the 1 - <q, q*>^2 rotation term so that an r-degree error costs 1 (None: weight 1)."""
+    return 1.0 / math.sin(math.radians(rotation_scale_deg) / 2) ** 2 if rotation_scale_deg else 1.0
+
+
 class KeyframePolicy(nn.Module, ABC):
     """Predicts the next key action from an observation batch."""
+
+    config_class: ClassVar[type[PolicyConfig]] = PolicyConfig
+
+    def __init__(self, config: PolicyConfig):
+        super().__init__()
+        self.config = config
+        # Length of the demonstration per variation (key actions), learned from the data: past
+        # it the policy holds still instead of inventing targets it never saw (-1: unknown).
+        self.register_buffer("demo_length", torch.full((config.num_variations,), -1, dtype=torch.long))
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """Cameras the policy reads: evaluation renders these and no others."""
+        return tuple(self.config.cameras)
 
     @abstractmethod
     def forward(self, batch: dict[str, torch.Tensor]) -> PolicyOutput: ...
@@ -68,17 +135,35 @@ class KeyframePolicy(nn.Module, ABC):
     def imitation_loss(self, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
         """L_task against ``batch['action']``: (loss, dict of float parts)."""
 
+    def fit_normalization(self, batch: dict[str, torch.Tensor]) -> None:  # noqa: B027 (optional hook)
+        """Set input/output statistics from the training split before training (optional)."""
+
+    @torch.no_grad()
+    def fit_demo_length(self, variation: torch.Tensor, k: torch.Tensor) -> None:
+        """Record, per variation, how many key actions its demonstrations take."""
+        for v in torch.unique(variation):
+            self.demo_length[v] = int(k[variation == v].max()) + 1
+        known = self.demo_length[self.demo_length >= 0]
+        # Variations never seen in training: assume the longest demonstration.
+        self.demo_length[self.demo_length < 0] = int(known.max()) if len(known) else self.config.max_key_actions
+
     def select_action(self, observation: dict[str, np.ndarray], variation: int, k: int) -> np.ndarray:
-        """The 9-D action to execute for one environment observation."""
-        batch = {
-            "robot_state": torch.as_tensor(observation["robot_state"], dtype=torch.float32)[None],
-            "task_state": torch.as_tensor(observation["task_state"], dtype=torch.float32)[None],
-            "variation": torch.tensor([variation]),
-            "k": torch.tensor([k]),
-        }
+        """The 9-D action to execute for one environment observation.
+
+        Past the demonstration's length the policy holds the TCP where it is (a key action
+        with no motion and an unchanged gripper): the episode then ends at RLBench's limit.
+        """
+        from eril.policy.data import observation_batch
+
+        length = int(self.demo_length[variation]) if 0 <= variation < len(self.demo_length) else -1
+        if length > 0 and k >= length:
+            state = observation["robot_state"]
+            return np.concatenate([state[14:21], [float(observation["gripper_open"][0]), 1.0]]).astype(np.float64)
         self.eval()
         with torch.no_grad():
-            return self.forward(batch).hard_action()[0].astype(np.float64)
+            return self.forward(observation_batch(observation, variation, k, self.config)).hard_action()[0].astype(
+                np.float64
+            )
 
     def reset(self) -> None:
         """Called between episodes (stateless policies need nothing)."""

@@ -1,4 +1,9 @@
-"""Behaviour-cloning batches from a dataset: one sample per key action of a successful demo."""
+"""Policy batches, built from the inputs a policy's configuration declares.
+
+Behaviour cloning and fine-tuning take one sample per expert key action of a successful demo
+(counterfactual rows, executed only to label work, are never imitated); rollouts build the
+same batch from one environment observation.
+"""
 
 from __future__ import annotations
 
@@ -6,16 +11,82 @@ import numpy as np
 import pandas as pd
 import torch
 
+from eril.errors import ErilError
+from eril.policy.base import PolicyConfig
 
-def policy_batch(rows: pd.DataFrame) -> dict[str, torch.Tensor]:
-    """Observation at the start of key action k and the expert action a*_k, as tensors."""
-    return {
-        "robot_state": torch.tensor(np.stack(rows["observation.state"].to_numpy()), dtype=torch.float32),
-        "task_state": torch.tensor(np.stack(rows["observation.task_state"].to_numpy()), dtype=torch.float32),
-        "variation": torch.tensor(rows["variation"].to_numpy(), dtype=torch.long),
-        "k": torch.tensor(rows["k"].to_numpy(), dtype=torch.long),
-        "action": torch.tensor(np.stack(rows["action"].to_numpy()), dtype=torch.float32),
+
+def expert_rows(rows: pd.DataFrame) -> pd.DataFrame:
+    """The key actions to imitate: those of successful demos, never counterfactual executions."""
+    keep = rows["episode_success"].astype(bool)
+    if "counterfactual" in rows.columns:
+        keep &= ~rows["counterfactual"].astype(bool)
+    return rows[keep]
+
+
+def _stack(rows: pd.DataFrame, column: str) -> np.ndarray:
+    return np.stack(rows[column].to_numpy()) if len(rows) else np.zeros((0, 0))
+
+
+def policy_batch(rows: pd.DataFrame, config: PolicyConfig | None = None, images: pd.DataFrame | None = None):
+    """Observation at the start of key action k and the expert action a*_k, as tensors.
+
+    ``config``: only the inputs it declares (all state inputs if None); cameras need
+    ``images``, the dataset's images table (``eril collect --cameras``).
+    """
+    inputs = config.inputs if config is not None else ["robot_state", "task_state", "variation", "k"]
+    batch: dict[str, torch.Tensor] = {"action": torch.tensor(_stack(rows, "action"), dtype=torch.float32)}
+    # robot_state is always there: the energy regulariser feeds it to the predictor.
+    batch["robot_state"] = torch.tensor(_stack(rows, "observation.state"), dtype=torch.float32)
+    if "task_state" in inputs:
+        batch["task_state"] = torch.tensor(_stack(rows, "observation.task_state"), dtype=torch.float32)
+    # variation and k are always there too: the predictor takes k, the policy's hold rule variation.
+    batch["variation"] = torch.tensor(rows["variation"].to_numpy(), dtype=torch.long)
+    batch["k"] = torch.tensor(rows["k"].to_numpy(), dtype=torch.long)
+    if config is not None and config.cameras:
+        batch.update(_camera_batch(rows, config.cameras, images))
+    return batch
+
+
+def _camera_batch(rows: pd.DataFrame, cameras: list[str], images: pd.DataFrame | None) -> dict[str, torch.Tensor]:
+    from eril.data.dataset import decode_png
+
+    if images is None:
+        raise ErilError(
+            f"the policy reads cameras {cameras}: collect the dataset with `eril collect --cameras "
+            f"{','.join(cameras)}` and pass its images"
+        )
+    index = images.set_index(["task", "episode", "k", "camera"])
+    out: dict[str, list] = {}
+    for cam in cameras:
+        rgb, depth = [], []
+        for task, episode, k in zip(rows["task"], rows["episode"], rows["k"], strict=True):
+            key = (task, episode, k, cam)
+            if key not in index.index:
+                raise ErilError(f"no {cam} image for {task} episode {episode} key action {k} in the dataset")
+            record = index.loc[key]
+            rgb.append(decode_png(record["rgb_png"]))
+            depth.append(decode_png(record["depth_mm_png"]).astype(np.float32) / 1000.0)
+        out[f"{cam}_rgb"] = torch.tensor(np.stack(rgb))
+        out[f"{cam}_depth"] = torch.tensor(np.stack(depth))
+    return out
+
+
+def observation_batch(observation: dict[str, np.ndarray], variation: int, k: int, config: PolicyConfig):
+    """A batch of one from an environment observation (:class:`eril.tasks.env.TaskEnv`)."""
+    batch = {
+        "robot_state": torch.as_tensor(observation["robot_state"], dtype=torch.float32)[None],
+        "variation": torch.tensor([variation]),
+        "k": torch.tensor([k]),
     }
+    if "task_state" in config.inputs:
+        batch["task_state"] = torch.as_tensor(observation["task_state"], dtype=torch.float32)[None]
+    for cam in config.cameras:
+        for kind in ("rgb", "depth"):
+            name = f"{cam}_{kind}"
+            if name not in observation:
+                raise ErilError(f"the policy reads camera {cam!r}: build the environment with cameras={config.cameras}")
+            batch[name] = torch.as_tensor(observation[name])[None]
+    return batch
 
 
 def index_batch(batch: dict[str, torch.Tensor], idx: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -1,4 +1,4 @@
-"""``eril train-policy``: behaviour-clone one built-in policy per task from a dataset."""
+"""``eril train-policy``: behaviour-clone one registered policy per task from a dataset."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from tqdm import tqdm
 from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
 from eril.policy.checkpoint import save_policy
-from eril.policy.train import BCConfig, anchor_triples, train_policy
+from eril.policy.train import BCConfig, policy_config_for, train_policy
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
 from eril.resume import checkpoint_done
@@ -21,13 +21,9 @@ def train_task_policy(frame, task_info: dict, task: str, directory: Path, config
     """Behaviour-clone ``task`` into ``directory`` unless it is there with these settings; returns
     the training record. ``task_info``: the dataset's ``meta/info.json`` entry of the task."""
     if not checkpoint_done(directory, bc_config=asdict(config)):
-        policy, record = train_policy(
-            frame[frame["task"] == task],
-            task_info["num_variations"],
-            config,
-            anchors=anchor_triples(task_info.get("task_state_names", [])),
-        )
-        save_policy(policy, directory, {"task": task, "bc_config": asdict(config), "train": record})
+        policy_config = policy_config_for(task, task_info, config)
+        policy, record = train_policy(frame[frame["task"] == task], policy_config, config)
+        save_policy(policy, directory, {"bc_config": asdict(config), "train": record})
         training_curves(directory / "curve.png", record["history"], f"{task}: behaviour cloning", record["best_epoch"])
     return json.loads((directory / "config.json").read_text())["train"]
 
@@ -45,8 +41,15 @@ def train_policies(
     for task in tqdm(tasks, desc="behaviour cloning", leave=False):
         record = train_task_policy(frame, info["tasks"][task], task, out / task, config)
         rows.append(
-            [paper_name(task), record["val_loss"], 100 * record["val_parts"]["position_error_m"], record["best_epoch"]]
+            [
+                paper_name(task),
+                record["val_loss"],
+                100 * record["val_parts"]["position_error_m"],
+                record["val_parts"].get("rotation_error_deg", float("nan")),
+                record["best_epoch"],
+            ]
         )
-    table = markdown_table(["Task", "val L_task", "val position error [cm]", "best epoch"], rows, digits=3)
+    headers = ["Task", "val L_task", "val position error [cm]", "val rotation error [deg]", "best epoch"]
+    table = markdown_table(headers, rows, digits=3)
     (out / "bc_validation.md").write_text(table)
     return table

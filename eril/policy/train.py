@@ -1,12 +1,12 @@
-"""Behaviour cloning of the built-in policy (``eril train-policy``): the pretrained baseline.
+"""Behaviour cloning of a registered policy (``eril train-policy``): the pretrained baseline.
 
-Adam with weight decay on L_task, minibatches of 256, early stopping on validation episodes
-(split by episode, never by key action).
+AdamW with weight decay on the policy's L_task, minibatches, early stopping on validation
+episodes (split by episode, never by key action), the best epoch's weights kept.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -14,22 +14,33 @@ import torch
 
 from eril.early_stopping import EarlyStopping
 from eril.errors import ErilError
-from eril.policy.data import index_batch, policy_batch
-from eril.policy.state_mlp import StateMLPPolicy
+from eril.policy.base import KeyframePolicy, PolicyConfig
+from eril.policy.data import expert_rows, index_batch, policy_batch
+from eril.policy.factory import DEFAULT_POLICY, make_config, make_policy
 
 
 @dataclass
 class BCConfig:
+    policy: str = DEFAULT_POLICY  # a registered policy (eril.policy.factory.policy_names())
+    policy_settings: dict = field(default_factory=dict)  # overrides of the policy config's sizes
     lr: float = 1e-3
     weight_decay: float = 1e-4
     batch_size: int = 256
     max_epochs: int = 1500
     patience: int = 200
-    hidden: int = 256
-    layers: int = 3
     val_fraction: float = 0.15
     seed: int = 0
     threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.max_epochs < 1:
+            raise ErilError(f"max_epochs must be at least 1 (an untrained policy is no baseline): {self.max_epochs}")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ErilError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if self.lr <= 0 or not np.isfinite(self.lr):
+            raise ErilError(f"lr must be a positive number, got {self.lr}")
+        if self.batch_size < 1 or self.patience < 1:
+            raise ErilError(f"batch_size and patience must be at least 1, got {self.batch_size}, {self.patience}")
 
 
 def split_train_val(episodes: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -41,42 +52,49 @@ def split_train_val(episodes: np.ndarray, val_fraction: float, seed: int) -> tup
     return np.sort(ids[n_val:]), np.sort(ids[:n_val])
 
 
-def evaluate_loss(policy, batch) -> tuple[float, dict]:
+def evaluate_loss(policy: KeyframePolicy, batch: dict[str, torch.Tensor]) -> tuple[float, dict]:
     policy.eval()
     with torch.no_grad():
         loss, parts = policy.imitation_loss(policy(batch), batch)
     return float(loss), parts
 
 
-def anchor_triples(names: list[str]) -> list[list[int]]:
-    """Index triples of the ``<obj>.x, <obj>.y, <obj>.z`` entries of a task state."""
-    index = {n: i for i, n in enumerate(names)}
-    triples = []
-    for name in names:
-        if name.endswith(".x"):
-            stem = name[:-2]
-            if f"{stem}.y" in index and f"{stem}.z" in index:
-                triples.append([index[name], index[f"{stem}.y"], index[f"{stem}.z"]])
-    return triples
+def policy_config_for(task: str, task_info: dict, config: BCConfig) -> PolicyConfig:
+    """The configuration of ``config.policy`` for one task of a dataset (``meta/info.json``'s entry)."""
+    from eril.tasks.registry import task_class
+
+    settings = dict(config.policy_settings)
+    fields = make_config(config.policy, task=task).__dataclass_fields__
+    if "symmetries" in fields and "symmetries" not in settings:
+        settings["symmetries"] = dict(getattr(task_class(task), "yaw_symmetries", {}))
+    if "descriptions" in fields and "descriptions" not in settings:
+        task_obj = task_class(task)()
+        settings["descriptions"] = [task_obj.describe(v) for v in range(int(task_info["num_variations"]))]
+    return make_config(
+        config.policy,
+        task=task,
+        num_variations=int(task_info["num_variations"]),
+        task_state_names=list(task_info.get("task_state_names", [])),
+        **settings,
+    )
 
 
-def train_policy(
-    rows: pd.DataFrame, num_variations: int, config: BCConfig, anchors: list[list[int]] | None = None
-) -> tuple[StateMLPPolicy, dict]:
-    """Behaviour-clone one task's successful demos; returns the policy and its training record.
-
-    ``anchors``: index triples of object positions in the task state (see :func:`anchor_triples`).
-    """
+def train_policy(rows: pd.DataFrame, policy_config: PolicyConfig, config: BCConfig) -> tuple[KeyframePolicy, dict]:
+    """Behaviour-clone one task's successful expert demos; returns the policy and its training record."""
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
-    rows = rows[rows["episode_success"]]
+    rows = expert_rows(rows)
     train_ids, val_ids = split_train_val(rows["episode"].to_numpy(), config.val_fraction, config.seed)
-    train = policy_batch(rows[rows["episode"].isin(train_ids)])
-    val = policy_batch(rows[rows["episode"].isin(val_ids)])
-    policy = StateMLPPolicy(
-        train["task_state"].shape[1], num_variations, hidden=config.hidden, layers=config.layers, anchors=anchors
-    )
+    train = policy_batch(rows[rows["episode"].isin(train_ids)], policy_config)
+    val = policy_batch(rows[rows["episode"].isin(val_ids)], policy_config)
+    if "task_state" in train and train["task_state"].shape[1] != policy_config.task_state_dim:
+        raise ErilError(
+            f"the dataset's task state has {train['task_state'].shape[1]} entries, the policy config names "
+            f"{policy_config.task_state_dim}: the dataset was collected by another version of the task"
+        )
+    policy = make_policy(policy_config)
     policy.fit_normalization(train)
+    policy.fit_demo_length(torch.cat([train["variation"], val["variation"]]), torch.cat([train["k"], val["k"]]))
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     generator = torch.Generator().manual_seed(config.seed)
     n = train["action"].shape[0]

@@ -91,6 +91,9 @@ class Task(ABC):
     num_variations: ClassVar[int]
     rlbench_keyframes: ClassVar[float]  # mean keyframes per demo in RLBench (the spec)
     graspable: ClassVar[tuple[str, ...]] = ()
+    # Yaw symmetry (rad) of bodies of the object state: pi / 2 for a cube, 0 for a body of
+    # revolution (any yaw). Policies use it to treat equivalent grasps as one.
+    yaw_symmetries: ClassVar[dict[str, float]] = {}
     # Where the task root may be placed (world x, y ranges, m) and yawed (rad).
     root_x: ClassVar[tuple[float, float]] = (0.2, 0.3)
     root_y: ClassVar[tuple[float, float]] = (-0.1, 0.1)
@@ -129,9 +132,24 @@ class Task(ABC):
     def low_dim_state(self, sim: PandaSim) -> np.ndarray:
         """Object state a state-based policy observes (fixed size per task).
 
-        Default: position (3) and quaternion (wxyz, 4) of every body in
-        :meth:`state_bodies`, then the position of every joint in :meth:`state_joints`.
+        The task root's pose first (position, 3, and quaternion wxyz, 4: static objects such as a
+        rack or a dustpan hang under it, so it is where they are), then :meth:`object_state`.
         """
+        root = self.body_id("task_root")
+        return np.concatenate([sim.data.xpos[root], sim.data.xquat[root], self.object_state(sim)])
+
+    def low_dim_names(self) -> list[str]:
+        """A name per entry of :meth:`low_dim_state` (as LeRobot's feature names).
+
+        Positions are named ``<object>.x``, ``<object>.y``, ``<object>.z`` and orientations
+        ``<object>.qw`` .. ``<object>.qz``: learning code uses them as object frames (demo targets
+        are poses relative to objects, as RLBench's waypoints are).
+        """
+        return [f"task_root.{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")] + self.object_names()
+
+    def object_state(self, sim: PandaSim) -> np.ndarray:
+        """The task's objects: position (3) and quaternion (wxyz, 4) of every body in
+        :meth:`state_bodies`, then the position of every joint in :meth:`state_joints`."""
         parts = []
         for body in self.state_bodies():
             b = self.body_id(body)
@@ -141,13 +159,8 @@ class Task(ABC):
             parts.append(sim.data.qpos[self.qpos_adr(joint) : self.qpos_adr(joint) + 1])
         return np.concatenate(parts) if parts else np.zeros(0)
 
-    def low_dim_names(self) -> list[str]:
-        """A name per entry of :meth:`low_dim_state` (as LeRobot's feature names).
-
-        Positions are named ``<object>.x``, ``<object>.y``, ``<object>.z``: learning code may use
-        such triples as anchor points (targets are often an object's position plus an offset).
-        Tasks that override :meth:`low_dim_state` should override this too.
-        """
+    def object_names(self) -> list[str]:
+        """A name per entry of :meth:`object_state`; tasks that override one override both."""
         names = []
         for body in self.state_bodies():
             names += [f"{body}.{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]

@@ -47,6 +47,7 @@ class CloseJar(Task):
     name = "close_jar"
     num_variations = 20
     rlbench_keyframes = 6.0
+    yaw_symmetries = {"lid": 0.0, "jar0": 0.0, "jar1": 0.0}
     graspable = ("lid",)
     root_x = (0.25, 0.3)
     root_y = (-0.05, 0.05)

@@ -55,6 +55,7 @@ class LightBulbIn(Task):
     name = "light_bulb_in"
     num_variations = 20
     rlbench_keyframes = 7.0
+    yaw_symmetries = {"bulb0": 0.0, "bulb1": 0.0, "holder0": 0.0, "holder1": 0.0}
     graspable = ("bulb0", "bulb1")
     root_x = (0.25, 0.3)
     root_y = (-0.05, 0.05)

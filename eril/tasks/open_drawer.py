@@ -59,8 +59,8 @@ class OpenDrawer(Task):
     def success(self, sim: PandaSim) -> bool:
         return self.joint_pos(sim, f"drawer_{self.drawer}_slide") > OPENED
 
-    def low_dim_names(self) -> list[str]:
+    def object_names(self) -> list[str]:
         return chest.chest_state_names()
 
-    def low_dim_state(self, sim: PandaSim) -> np.ndarray:
+    def object_state(self, sim: PandaSim) -> np.ndarray:
         return np.concatenate(chest.chest_state(self, sim))

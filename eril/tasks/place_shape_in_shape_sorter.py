@@ -134,6 +134,7 @@ class PlaceShapeInShapeSorter(Task):
     name = "place_shape_in_shape_sorter"
     num_variations = 5
     rlbench_keyframes = 5.0
+    yaw_symmetries = {"cube": np.pi / 2, "cylinder": 0.0, "triangular_prism": np.pi, "star": np.pi / 3}
     graspable = SHAPES
     root_x = (0.26, 0.30)
     root_y = (0.02, 0.06)

@@ -124,10 +124,10 @@ class PushButtons(Task):
         self.on_tick(sim)
         return self.pressed_order[: self.n_press] == list(range(self.n_press))
 
-    def low_dim_names(self) -> list[str]:
+    def object_names(self) -> list[str]:
         return [f"button{i}.{c}" for i in range(N_BUTTONS) for c in ("x", "y", "z", "press")]
 
-    def low_dim_state(self, sim: PandaSim) -> np.ndarray:
+    def object_state(self, sim: PandaSim) -> np.ndarray:
         parts = []
         for i in range(N_BUTTONS):
             parts.append(self.body_pos(sim, f"button{i}"))

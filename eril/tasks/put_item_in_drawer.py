@@ -39,6 +39,7 @@ class PutItemInDrawer(Task):
     name = "put_item_in_drawer"
     num_variations = 3
     rlbench_keyframes = 12.0
+    yaw_symmetries = {"cube": np.pi / 2}
     graspable = (*(f"drawer_{d}" for d in chest.DRAWERS), "cube")
     root_x, root_y, root_yaw = chest.ROOT_X, chest.ROOT_Y, chest.ROOT_YAW
 
@@ -106,9 +107,9 @@ class PutItemInDrawer(Task):
     def success(self, sim: PandaSim) -> bool:
         return self.inside_site(sim, f"drawer_{self.drawer}_volume", self.body_pos(sim, "cube"))
 
-    def low_dim_names(self) -> list[str]:
+    def object_names(self) -> list[str]:
         return chest.chest_state_names() + [f"cube.{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
 
-    def low_dim_state(self, sim: PandaSim) -> np.ndarray:
+    def object_state(self, sim: PandaSim) -> np.ndarray:
         cube = [self.body_pos(sim, "cube"), sim.data.xquat[self.body_id("cube")]]
         return np.concatenate(chest.chest_state(self, sim) + cube)

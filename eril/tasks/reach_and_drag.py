@@ -46,6 +46,7 @@ class ReachAndDrag(Task):
     name = "reach_and_drag"
     num_variations = 20
     rlbench_keyframes = 6.0
+    yaw_symmetries = {"cube": np.pi / 2}
     graspable = ("stick",)
     root_x = (0.2, 0.27)
     root_y = (-0.05, 0.05)

@@ -51,6 +51,7 @@ class StackBlocks(Task):
     name = "stack_blocks"
     num_variations = 60
     rlbench_keyframes = 14.6
+    yaw_symmetries = {**{f"target{i}": np.pi / 2 for i in range(4)}, **{f"distractor{i}": np.pi / 2 for i in range(4)}}
     graspable = tuple(block_names())
     root_x = (0.26, 0.30)
     root_y = (-0.03, 0.03)

@@ -54,6 +54,7 @@ class StackCups(Task):
     name = "stack_cups"
     num_variations = 20
     rlbench_keyframes = 10.0
+    yaw_symmetries = {"cup0": 0.0, "cup1": 0.0, "cup2": 0.0}
     graspable = ("cup0", "cup1", "cup2")
     root_x = (0.27, 0.3)
     root_y = (-0.03, 0.03)

@@ -122,6 +122,7 @@ class SweepToDustpanOfSize(Task):
     name = "sweep_to_dustpan_of_size"
     num_variations = 2
     rlbench_keyframes = 4.6
+    yaw_symmetries = {f"dirt{i}": np.pi / 2 for i in range(5)}
     graspable = ("broom",)
     root_x = (0.18, 0.24)
     root_y = (-0.03, 0.05)

@@ -107,13 +107,13 @@ class TurnTap(Task):
     def success(self, sim: PandaSim) -> bool:
         return abs(self.joint_pos(sim, f"tap_{self.handle}_hinge")) > TURNED
 
-    def low_dim_names(self) -> list[str]:
+    def object_names(self) -> list[str]:
         names = [f"tap.{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
         for h in HANDLES:
             names += [f"tap_{h}.{c}" for c in ("x", "y", "z")] + [f"tap_{h}_hinge.q"]
         return names
 
-    def low_dim_state(self, sim: PandaSim) -> np.ndarray:
+    def object_state(self, sim: PandaSim) -> np.ndarray:
         parts = [self.body_pos(sim, "tap"), sim.data.xquat[self.body_id("tap")]]
         for h in HANDLES:
             parts.append(self.body_pos(sim, f"tap_{h}"))

@@ -1,75 +1,177 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from eril.cli import main
 from eril.data.dataset import load_key_actions
+from eril.data.schema import read_info
+from eril.policy import DEFAULT_POLICY, registered_policies
 from eril.policy.checkpoint import PolicyCheckpointError, load_policy, save_policy
 from eril.policy.data import policy_batch
-from eril.policy.train import BCConfig, anchor_triples, train_policy
-from eril.tasks import make_task
+from eril.policy.factory import UnknownPolicyError, make_config, make_policy, policy_names
+from eril.policy.object_frame.modeling_object_frame import matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from eril.policy.train import BCConfig, policy_config_for, train_policy
 
-ANCHORS = anchor_triples(make_task("push_buttons").low_dim_names())
+TASK = "push_buttons"
 
 
 @pytest.fixture(scope="module")
 def rows(filtered_dataset):
     frame = load_key_actions(filtered_dataset)
-    return frame[frame["task"] == "push_buttons"]
+    return frame[frame["task"] == TASK]
 
 
 @pytest.fixture(scope="module")
-def trained(rows):
-    return train_policy(rows, 50, BCConfig(max_epochs=200, patience=200), anchors=ANCHORS)
+def task_info(filtered_dataset):
+    return read_info(filtered_dataset)["tasks"][TASK]
 
 
-def test_anchor_triples_find_object_positions():
-    assert ANCHORS == [[0, 1, 2], [4, 5, 6], [8, 9, 10]]
-    assert anchor_triples(["a.x", "a.y", "b.q", "c.x", "c.y", "c.z"]) == [[3, 4, 5]]
+@pytest.fixture(scope="module")
+def trained(rows, task_info):
+    config = BCConfig(max_epochs=400, patience=400, batch_size=16)
+    return train_policy(rows, policy_config_for(TASK, task_info, config), config)
 
 
-def test_behaviour_cloning_learns(trained):
+def test_registry_finds_every_policy_folder_and_the_default_comes_first():
+    assert registered_policies() == policy_names()
+    assert registered_policies()[0] == DEFAULT_POLICY
+    assert {"state_mlp", "object_frame"} <= set(registered_policies())
+    with pytest.raises(UnknownPolicyError, match="registered policies"):
+        make_config("nope")
+
+
+@pytest.mark.parametrize("name", registered_policies())
+def test_factory_round_trips_every_registered_policy(name, rows, task_info, tmp_path):
+    config = BCConfig(policy=name, max_epochs=2, patience=2)
+    policy_config = policy_config_for(TASK, task_info, config)
+    assert policy_config.type == name and policy_config.task == TASK
+    policy, _ = train_policy(rows, policy_config, config)
+    save_policy(policy, tmp_path / name)
+    loaded, meta = load_policy(tmp_path / name, task=TASK)
+    assert meta["policy_type"] == name and meta["task"] == TASK
+    assert meta["task_state_dim"] == len(task_info["task_state_names"])
+    assert type(loaded) is type(policy) and dataclasses.asdict(loaded.config) == dataclasses.asdict(policy.config)
+    batch = policy_batch(rows, policy_config)
+    with torch.no_grad():
+        assert torch.equal(policy(batch).position, loaded(batch).position)
+    with pytest.raises(PolicyCheckpointError, match="not 'open_drawer'"):
+        load_policy(tmp_path / name, task="open_drawer")
+
+
+def test_behaviour_cloning_learns_object_relative_targets(trained):
     policy, record = trained
     history = record["history"]
-    assert history["train_loss"][-1] < 0.1 * history["train_loss"][0]
+    assert history["train_loss"][-1] < 0.05 * history["train_loss"][0]
     assert set(record["train_episodes"]).isdisjoint(record["val_episodes"])
+    # push_buttons' targets are fixed offsets above a button: held-out scenes within 1 cm
+    assert record["val_parts"]["position_error_m"] < 0.01
+    # and the frame chosen for "above / press button i" is button i
+    frames = policy.frame_names
+    assert frames[int(policy.frame_predictions(_batch_at_k(policy, record, 0))["score"].argmax(-1)[0])] == "button0"
+
+
+def _batch_at_k(policy, record, k):
+    b = {
+        "robot_state": torch.zeros(1, 21),
+        "task_state": torch.zeros(1, policy.config.task_state_dim),
+        "variation": torch.tensor([0]),
+        "k": torch.tensor([k]),
+    }
+    b["robot_state"][0, 20] = 1.0
+    b["task_state"][0, 3] = 1.0
+    return b
 
 
 def test_outputs_are_valid_and_differentiable(trained, rows):
     policy, _ = trained
-    batch = policy_batch(rows.iloc[:16])
+    batch = policy_batch(rows.iloc[:16], policy.config)
     out = policy(batch)
     assert torch.allclose(out.quaternion.norm(dim=-1), torch.ones(16), atol=1e-5)
     action = out.as_action()
     assert action.shape == (16, 9) and action.requires_grad
     action.sum().backward()
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.parameters())
-    hard = out.hard_action()
-    assert set(np.unique(hard[:, 7:9])) <= {0.0, 1.0}
+    assert set(np.unique(out.hard_action()[:, 7:9])) <= {0.0, 1.0}
 
 
-def test_select_action_for_an_env_observation(trained, rows):
+def test_prediction_moves_with_the_scene(trained, rows):
+    """Translating and yawing the whole scene moves the predicted target with it."""
+    policy, _ = trained
+    batch = policy_batch(rows.iloc[:8], policy.config)
+    with torch.no_grad():
+        before = policy(batch).position
+        shifted = {k: v.clone() for k, v in batch.items()}
+        offset = torch.tensor([0.03, -0.02, 0.0])
+        shifted["robot_state"][:, 14:17] += offset
+        names = policy.config.task_state_names
+        for i, n in enumerate(names):
+            for axis, c in enumerate("xyz"):
+                if n.endswith(f".{c}"):
+                    shifted["task_state"][:, i] += offset[axis]
+        after = policy(shifted).position
+    # the arm angles did not move, so the residual may differ slightly; the frames carry the shift
+    assert torch.allclose(after - before, offset.expand_as(before), atol=0.01)
+
+
+def test_quaternion_matrix_round_trip():
+    q = torch.nn.functional.normalize(torch.randn(100, 4), dim=-1)
+    back = matrix_to_quat_xyzw(quat_xyzw_to_matrix(q))
+    assert torch.allclose((back * q).sum(-1).abs(), torch.ones(100), atol=1e-5)
+
+
+def test_policy_holds_still_past_the_demonstration(trained, rows):
     policy, _ = trained
     row = rows.iloc[0]
-    obs = {"robot_state": np.asarray(row["observation.state"]), "task_state": np.asarray(row["observation.task_state"])}
-    action = policy.select_action(obs, int(row["variation"]), 0)
-    assert action.shape == (9,) and np.all(np.isfinite(action))
-    assert np.linalg.norm(action[:3] - np.asarray(row["action"])[:3]) < 0.05
+    variation = int(row["variation"])
+    length = int(policy.demo_length[variation])
+    assert length == int(rows[rows["variation"] == variation]["k"].max()) + 1
+    obs = {
+        "robot_state": np.asarray(row["observation.state"]),
+        "task_state": np.asarray(row["observation.task_state"]),
+        "gripper_open": np.array([1.0]),
+    }
+    hold = policy.select_action(obs, variation, length)
+    assert np.allclose(hold[:7], obs["robot_state"][14:21])
+    act = policy.select_action(obs, variation, 0)
+    assert np.linalg.norm(act[:3] - np.asarray(row["action"])[:3]) < 0.02
 
 
-def test_checkpoint_round_trip(trained, rows, tmp_path):
+def test_non_finite_and_corrupt_checkpoints_are_refused(trained, tmp_path):
     policy, _ = trained
-    save_policy(policy, tmp_path / "p", {"task": "push_buttons"})
-    loaded, meta = load_policy(tmp_path / "p")
-    batch = policy_batch(rows)
-    with torch.no_grad():
-        assert torch.equal(policy(batch).position, loaded(batch).position)
-    assert meta["policy"]["anchors"] == ANCHORS
+    save_policy(policy, tmp_path / "p")
+    from safetensors.torch import load_file, save_file
+
+    state = load_file(tmp_path / "p" / "model.safetensors")
+    name = next(k for k, v in state.items() if v.is_floating_point() and v.numel() > 1)
+    state[name][0] = float("nan")
+    save_file(state, tmp_path / "p" / "model.safetensors")
+    with pytest.raises(PolicyCheckpointError, match="non-finite"):
+        load_policy(tmp_path / "p")
+    (tmp_path / "p" / "model.safetensors").write_bytes(b"garbage")
+    with pytest.raises(PolicyCheckpointError, match="truncated or corrupt"):
+        load_policy(tmp_path / "p")
+    (tmp_path / "p" / "config.json").write_text("{not json")
+    with pytest.raises(PolicyCheckpointError, match="not valid JSON"):
+        load_policy(tmp_path / "p")
     with pytest.raises(PolicyCheckpointError, match="not a policy checkpoint"):
         load_policy(tmp_path / "missing")
 
 
-def test_train_policy_cli(filtered_dataset, tmp_path, capsys):
-    assert main(["train-policy", str(filtered_dataset), "--out", str(tmp_path / "pol"), "--max-epochs", "30"]) == 0
-    assert (tmp_path / "pol" / "push_buttons" / "model.safetensors").exists()
+def test_make_policy_from_a_config(task_info):
+    config = make_config("state_mlp", task=TASK, num_variations=50, task_state_names=task_info["task_state_names"])
+    policy = make_policy(config)
+    assert policy.cameras == () and policy.config.task == TASK
+
+
+def test_train_policy_cli_lists_and_picks_policies(filtered_dataset, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["train-policy", "--help"])
+    help_text = capsys.readouterr().out
+    assert all(name in help_text for name in registered_policies())
+    out = tmp_path / "pol"
+    args = ["train-policy", str(filtered_dataset), "--out", str(out), "--max-epochs", "5", "--policy", "state_mlp"]
+    assert main(args) == 0
+    assert load_policy(out / TASK, task=TASK)[1]["policy_type"] == "state_mlp"
     assert "Push Buttons" in capsys.readouterr().out

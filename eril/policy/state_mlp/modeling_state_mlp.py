@@ -1,4 +1,4 @@
-"""``StateMLPPolicy``: the built-in keyframe policy, trained by behaviour cloning on a CPU.
+"""``StateMLPPolicy``: the first built-in keyframe policy, trained by behaviour cloning on a CPU.
 
 Observes the robot state s_k, the task's low-dimensional object state, the variation and the
 key-action index k (both one-hot: the variation says which object is the target, k where in
@@ -24,51 +24,43 @@ skipping the very turn a task needs.
 
 from __future__ import annotations
 
-import math
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from eril.policy.base import KeyframePolicy, PolicyOutput
+from eril.policy.base import KeyframePolicy, PolicyOutput, rotation_weight
+from eril.policy.state_mlp.configuration_state_mlp import StateMLPConfig
 
-MAX_KEY_ACTIONS = 25
+
+def anchor_triples(names: list[str]) -> list[list[int]]:
+    """Index triples of the ``<obj>.x, <obj>.y, <obj>.z`` entries of a task state."""
+    index = {n: i for i, n in enumerate(names)}
+    triples = []
+    for name in names:
+        if name.endswith(".x"):
+            stem = name[:-2]
+            if f"{stem}.y" in index and f"{stem}.z" in index:
+                triples.append([index[name], index[f"{stem}.y"], index[f"{stem}.z"]])
+    return triples
 
 
 class StateMLPPolicy(KeyframePolicy):
-    def __init__(
-        self,
-        task_state_dim: int,
-        num_variations: int,
-        hidden: int = 256,
-        layers: int = 3,
-        position_scale: float = 0.01,
-        rotation_scale_deg: float | None = None,
-        max_key_actions: int = MAX_KEY_ACTIONS,
-        anchors: list[list[int]] | None = None,
-    ):
-        super().__init__()
-        anchors = anchors or []
-        self.config = {
-            "task_state_dim": task_state_dim,
-            "num_variations": num_variations,
-            "hidden": hidden,
-            "layers": layers,
-            "position_scale": position_scale,
-            "rotation_scale_deg": rotation_scale_deg,
-            "max_key_actions": max_key_actions,
-            "anchors": anchors,
-        }
+    config_class = StateMLPConfig
+
+    def __init__(self, config: StateMLPConfig):
+        super().__init__(config)
+        anchors = anchor_triples(config.task_state_names)
         self.register_buffer("anchor_index", torch.tensor(anchors, dtype=torch.long).reshape(-1, 3))
         self.num_anchors = 2 + len(anchors)  # mean target, current TCP, objects
-        in_dim = 21 + task_state_dim + num_variations + max_key_actions
+        task_dim = config.task_state_dim
+        in_dim = 21 + task_dim + config.num_variations + config.max_key_actions
         blocks: list[nn.Module] = []
-        for i in range(layers):
-            blocks += [nn.Linear(in_dim if i == 0 else hidden, hidden), nn.SiLU()]
+        for i in range(config.layers):
+            blocks += [nn.Linear(in_dim if i == 0 else config.hidden, config.hidden), nn.SiLU()]
         self.trunk = nn.Sequential(*blocks)
-        self.head = nn.Linear(hidden, 3 + 4 + 2 + self.num_anchors)
-        self.register_buffer("input_mean", torch.zeros(21 + task_state_dim))
-        self.register_buffer("input_std", torch.ones(21 + task_state_dim))
+        self.head = nn.Linear(config.hidden, 3 + 4 + 2 + self.num_anchors)
+        self.register_buffer("input_mean", torch.zeros(21 + task_dim))
+        self.register_buffer("input_std", torch.ones(21 + task_dim))
         self.register_buffer("position_mean", torch.zeros(3))
         self.register_buffer("position_std", torch.ones(3))
 
@@ -82,10 +74,11 @@ class StateMLPPolicy(KeyframePolicy):
         self.position_std.copy_(batch["action"][:, :3].std(dim=0).clamp_min(1e-3))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> PolicyOutput:
+        config = self.config
         x = torch.cat([batch["robot_state"], batch["task_state"]], dim=-1)
         x = (x - self.input_mean) / self.input_std
-        variation = F.one_hot(batch["variation"].long(), self.config["num_variations"]).to(x.dtype)
-        k = F.one_hot(batch["k"].long().clamp(max=self.config["max_key_actions"] - 1), self.config["max_key_actions"])
+        variation = F.one_hot(batch["variation"].long(), config.num_variations).to(x.dtype)
+        k = F.one_hot(batch["k"].long().clamp(max=config.max_key_actions - 1), config.max_key_actions)
         features = self.trunk(torch.cat([x, variation, k.to(x.dtype)], dim=-1))
         out = self.head(features)
         quat = out[:, 3:7]
@@ -105,11 +98,10 @@ class StateMLPPolicy(KeyframePolicy):
 
     def imitation_loss(self, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
         target = batch["action"]
-        scale = self.config["position_scale"]
+        scale = self.config.position_scale
         position = ((output.position - target[:, 0:3]) ** 2).sum(dim=-1).mean() / (3 * scale**2)
         target_quat = target[:, 3:7] / target[:, 3:7].norm(dim=-1, keepdim=True)
-        scale_deg = self.config.get("rotation_scale_deg")
-        weight = 1.0 / math.sin(math.radians(scale_deg) / 2) ** 2 if scale_deg else 1.0
+        weight = rotation_weight(self.config.rotation_scale_deg)
         rotation = weight * (1.0 - (output.quaternion * target_quat).sum(dim=-1) ** 2).mean()
         gripper = F.binary_cross_entropy_with_logits(output.gripper_logit, target[:, 7])
         collision = F.binary_cross_entropy_with_logits(output.collision_logit, target[:, 8])

@@ -1,0 +1,36 @@
+"""Configuration of :class:`~eril.policy.object_frame.modeling_object_frame.ObjectFramePolicy`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from eril.policy.base import PolicyConfig
+
+
+@dataclass
+class ObjectFrameConfig(PolicyConfig):
+    type: ClassVar[str] = "object_frame"
+
+    hidden: int = 192
+    layers: int = 3
+    variation_embedding: int = 16  # size of the description's bag-of-words embedding
+    # The language description of every variation: the policy reads the variation as the mean of
+    # learned word embeddings, so that variations it never saw (50 colour orders of push_buttons
+    # from 100 demos) are made of words it did; a one-hot per variation cannot generalise.
+    descriptions: list[str] = field(default_factory=list)
+    # Yaw symmetry of a body (rad) -> its frame is also offered canonicalised (the equivalent yaw
+    # nearest the TCP's and the task root's): pi / 2 for a cube, 0 for a body of revolution.
+    symmetries: dict[str, float] = field(default_factory=dict)
+    # Dropout on the scene features (how the other objects and the arm look from the frame):
+    # the offset in the right frame is mostly a constant of (frame, k, variation), and a few
+    # dozen demos would otherwise teach the MLP spurious dependences on where other things are.
+    scene_dropout: float = 0.5
+    residual_penalty: float = 1.0  # L1 weight on the scene-dependent part of the offsets (units: 0.1 m)
+    position_scale: float = 0.01  # m: a position error this large costs 1
+    rotation_scale_deg: float = 5.0  # deg: a rotation error this large costs 1 (RVT-2's bins)
+    offset_scale: float = 0.1  # m: the network's offsets are in units of this
+    # Relaxed winner-take-all over frames: softmin temperature (loss units) and the share of
+    # the loss every frame's head keeps, so that no head is starved before it is any good.
+    temperature: float = 1.0
+    uniform_share: float = 0.05

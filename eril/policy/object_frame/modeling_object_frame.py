@@ -1,0 +1,385 @@
+"""``ObjectFramePolicy``: predict each key action as a pose in the frame of an attended object.
+
+RLBench's waypoints are poses defined relative to objects ("10 cm above the block, fingers
+across its faces"). The policy offers a set of candidate frames built from the observation:
+the world, the current TCP, the task root (where static fixtures stand), every object of the
+task state, and every point entity (a button, a handle) oriented like the task root. Frames are
+yaw-only (objects stand on the table). A body with a yaw symmetry (a cube: pi / 2; a body of
+revolution: any) is also offered canonicalised: the equivalent yaw nearest the TCP's yaw and
+nearest the task root's (the scripted demos choose among a cube's four grasps the one the wrist
+turns least for; ``near_yaw``).
+
+For every frame f one shared MLP reads the scene as seen from f (TCP pose, every object's
+position and relative yaw, joint values, arm angles; plus which frame, k and the variation) and
+predicts the target's offset and rotation in f, the gripper and collision logits, and a score.
+The action executed is the best-scoring frame's. Training is relaxed winner-take-all: every
+frame's head is trained on the world-frame imitation loss weighted by a softmin over the
+frames' losses (plus a small uniform share), and the score learns that softmin as its target.
+Everything is translation- and yaw-equivariant by construction, which is what generalises over
+object poses from 100 demos; the executed action stays differentiable in the network's
+parameters for the energy regulariser.
+
+L_task = ||dp||^2 / s^2 + (1 - <q, q*>^2) / sin^2(r / 2) + BCE(gripper) + BCE(collision), with
+s = 1 cm and r = 5 deg: a 1 cm and a 5 deg error cost the same.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from eril.policy.base import KeyframePolicy, PolicyOutput, rotation_weight
+from eril.policy.object_frame.configuration_object_frame import ObjectFrameConfig
+
+POSE = ("x", "y", "z", "qw", "qx", "qy", "qz")
+TWO_PI = 2 * math.pi
+
+
+def parse_entities(names: list[str]) -> tuple[dict[str, list[int]], dict[str, list[int]], list[int]]:
+    """Task-state names -> pose bodies (7 indices: xyz, wxyz), points (3: xyz), scalar indices."""
+    index = {n: i for i, n in enumerate(names)}
+    poses, points, used = {}, {}, set()
+    for name in names:
+        if not name.endswith(".x"):
+            continue
+        stem = name[:-2]
+        if all(f"{stem}.{c}" in index for c in POSE):
+            poses[stem] = [index[f"{stem}.{c}"] for c in POSE]
+        elif all(f"{stem}.{c}" in index for c in POSE[:3]):
+            points[stem] = [index[f"{stem}.{c}"] for c in POSE[:3]]
+        else:
+            continue
+        used.update(poses.get(stem, points.get(stem, [])))
+    scalars = [i for i in range(len(names)) if i not in used]
+    return poses, points, scalars
+
+
+def description_words(description: str) -> list[str]:
+    """Lower-case words of a variation's description (its tokens for the bag of words)."""
+    return re.findall(r"[a-z0-9]+", description.lower()) or ["<empty>"]
+
+
+def quat_wxyz_yaw(q: torch.Tensor) -> torch.Tensor:
+    """Yaw (rad) of a rotation's x axis in the xy plane; (..., 4) wxyz."""
+    w, x, y, z = q.unbind(-1)
+    return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def quat_xyzw_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    x, y, z, w = q.unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(*q.shape[:-1], 3, 3)  # fmt: skip
+
+
+def matrix_to_quat_xyzw(m: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (..., 3, 3) -> unit quaternions xyzw (w >= 0), differentiable."""
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
+    s01, s02, s12 = m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1]
+    # Four candidate magnitudes (4 w^2, 4 x^2, 4 y^2, 4 z^2); divide by the largest (Shepperd).
+    cands = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    best = cands.argmax(dim=-1, keepdim=True)
+    s = torch.sqrt(cands.gather(-1, best).clamp_min(1e-10)).squeeze(-1) * 2  # 4 * |largest component|
+    options = torch.stack(
+        [
+            torch.stack([s / 4, d21 / s, d02 / s, d10 / s], -1),  # wxyz when w is largest
+            torch.stack([d21 / s, s / 4, s01 / s, s02 / s], -1),
+            torch.stack([d02 / s, s01 / s, s / 4, s12 / s], -1),
+            torch.stack([d10 / s, s02 / s, s12 / s, s / 4], -1),
+        ],
+        dim=-2,
+    )
+    wxyz = options.gather(-2, best.unsqueeze(-1).expand(*best.shape[:-1], 1, 4)).squeeze(-2)
+    wxyz = wxyz * torch.where(wxyz[..., :1] < 0, -1.0, 1.0)
+    return torch.cat([wxyz[..., 1:], wxyz[..., :1]], dim=-1)
+
+
+def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
+    """Zhou et al.'s continuous 6-D rotation (two columns, Gram-Schmidt) -> (..., 3, 3)."""
+    a, b = d6[..., 0:3], d6[..., 3:6]
+    x = F.normalize(a, dim=-1)
+    y = F.normalize(b - (x * b).sum(-1, keepdim=True) * x, dim=-1)
+    return torch.stack([x, y, torch.cross(x, y, dim=-1)], dim=-1)
+
+
+def yaw_matrix(yaw: torch.Tensor) -> torch.Tensor:
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    zero, one = torch.zeros_like(yaw), torch.ones_like(yaw)
+    return torch.stack([c, -s, zero, s, c, zero, zero, zero, one], dim=-1).reshape(*yaw.shape, 3, 3)
+
+
+def near_yaw(yaw: torch.Tensor, reference: torch.Tensor, symmetry: float) -> torch.Tensor:
+    """The yaw equivalent to ``yaw`` under ``symmetry`` (rad; 0: any) nearest ``reference``."""
+    if symmetry == 0.0:
+        return reference
+    return yaw + symmetry * torch.round((reference - yaw) / symmetry)
+
+
+class ObjectFramePolicy(KeyframePolicy):
+    config_class = ObjectFrameConfig
+
+    def __init__(self, config: ObjectFrameConfig):
+        super().__init__(config)
+        poses, points, scalars = parse_entities(config.task_state_names)
+        self.pose_names, self.point_names = list(poses), list(points)
+        self.register_buffer("pose_index", torch.tensor([poses[n] for n in poses], dtype=torch.long).reshape(-1, 7))
+        self.register_buffer("point_index", torch.tensor([points[n] for n in points], dtype=torch.long).reshape(-1, 3))
+        self.register_buffer("scalar_index", torch.tensor(scalars, dtype=torch.long))
+        self.root = self.pose_names.index("task_root") if "task_root" in self.pose_names else -1
+        # Candidate frames: (kind, entity index, reference, symmetry).
+        frames: list[tuple[str, int, str, float]] = [("world", -1, "", 0.0), ("tcp", -1, "", 0.0)]
+        for i, name in enumerate(self.pose_names):
+            frames.append(("pose", i, "", 0.0))
+            symmetry = config.symmetries.get(name)
+            if symmetry is not None and (symmetry == 0.0 or symmetry < TWO_PI - 1e-6):
+                frames.append(("pose", i, "tcp", float(symmetry)))
+                if self.root >= 0 and i != self.root:
+                    frames.append(("pose", i, "root", float(symmetry)))
+        for i in range(len(self.point_names)):
+            frames.append(("point", i, "", 0.0))
+        self.frames = frames
+        self.frame_names = [self._frame_name(f) for f in frames]
+        n_frames = len(frames)
+        per_pose, per_point = 5, 3  # xyz in the frame + cos/sin of the relative yaw; xyz
+        in_dim = (
+            3 + 6 + 3 + 7  # TCP position and rotation, the robot base in the frame; arm angles
+            + per_pose * len(self.pose_names) + per_point * len(self.point_names) + len(scalars)
+            + n_frames + config.max_key_actions + config.variation_embedding
+        )  # fmt: skip
+        # The variation as a bag of words of its description (see the config).
+        descriptions = config.descriptions or [f"variation {v}" for v in range(config.num_variations)]
+        words = [description_words(d) for d in descriptions]
+        vocabulary = sorted({w for ws in words for w in ws})
+        longest = max(len(ws) for ws in words)
+        ids = torch.full((len(words), longest), len(vocabulary), dtype=torch.long)  # padding id
+        for v, ws in enumerate(words):
+            ids[v, : len(ws)] = torch.tensor([vocabulary.index(w) for w in ws])
+        self.register_buffer("description_ids", ids)
+        self.word_embedding = nn.Embedding(len(vocabulary) + 1, config.variation_embedding, padding_idx=len(vocabulary))
+        blocks: list[nn.Module] = []
+        for i in range(config.layers):
+            blocks += [nn.Linear(in_dim if i == 0 else config.hidden, config.hidden), nn.SiLU()]
+        self.trunk = nn.Sequential(*blocks)
+        self.head = nn.Linear(config.hidden, 3 + 6 + 2)
+        # The part of every frame's prediction that the context alone gives: exact constant
+        # offsets ("5 mm above the button") must not wobble with where the other objects are.
+        self.base_net = nn.Sequential(
+            nn.Linear(n_frames + config.max_key_actions + config.variation_embedding, config.hidden),
+            nn.SiLU(),
+            nn.Linear(config.hidden, 3 + 6 + 2),
+        )
+        # Which frame to act in is read from the context only (frame, k, variation): a choice that
+        # holds for every scene of a key action, so it cannot be fitted to training scenes.
+        context_dim = n_frames + config.max_key_actions + config.variation_embedding
+        self.score_net = nn.Sequential(
+            nn.Linear(context_dim, config.hidden // 2), nn.SiLU(), nn.Linear(config.hidden // 2, 1)
+        )
+        self.register_buffer("scalar_mean", torch.zeros(len(scalars)))
+        self.register_buffer("scalar_std", torch.ones(len(scalars)))
+        self.register_buffer("frame_eye", torch.eye(n_frames))
+
+    def _frame_name(self, frame: tuple[str, int, str, float]) -> str:
+        kind, i, reference, symmetry = frame
+        if kind in ("world", "tcp"):
+            return kind
+        name = self.pose_names[i] if kind == "pose" else self.point_names[i]
+        return name if not reference else f"{name}@{reference}-yaw(mod {math.degrees(symmetry):.0f} deg)"
+
+    @torch.no_grad()
+    def fit_normalization(self, batch: dict[str, torch.Tensor]) -> None:
+        if len(self.scalar_index):
+            values = batch["task_state"][:, self.scalar_index]
+            std = values.std(dim=0)
+            self.scalar_mean.copy_(values.mean(dim=0))
+            self.scalar_std.copy_(torch.where(std < 1e-4, torch.ones_like(std), std))
+
+    # ------------------------------------------------------------------ frames
+    def _frames(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Origins (B, F, 3) [m] and yaws (B, F) [rad] of the candidate frames."""
+        robot, task = batch["robot_state"], batch["task_state"]
+        b = robot.shape[0]
+        tcp_pos = robot[:, 14:17]
+        tcp_quat = robot[:, 17:21]  # xyzw
+        tcp_yaw = quat_wxyz_yaw(torch.cat([tcp_quat[:, 3:4], tcp_quat[:, :3]], dim=-1))
+        pose = task[:, self.pose_index] if len(self.pose_index) else task.new_zeros(b, 0, 7)
+        body_pos, body_yaw = pose[..., 0:3], quat_wxyz_yaw(pose[..., 3:7])
+        root_yaw = body_yaw[:, self.root] if self.root >= 0 else torch.zeros_like(tcp_yaw)
+        point_pos = task[:, self.point_index] if len(self.point_index) else task.new_zeros(b, 0, 3)
+        origins, yaws = [], []
+        for kind, i, reference, symmetry in self.frames:
+            if kind == "world":
+                origins.append(torch.zeros_like(tcp_pos))
+                yaws.append(torch.zeros_like(tcp_yaw))
+            elif kind == "tcp":
+                origins.append(tcp_pos)
+                yaws.append(tcp_yaw)
+            elif kind == "pose":
+                origins.append(body_pos[:, i])
+                if reference:
+                    yaws.append(near_yaw(body_yaw[:, i], tcp_yaw if reference == "tcp" else root_yaw, symmetry))
+                else:
+                    yaws.append(body_yaw[:, i])
+            else:
+                origins.append(point_pos[:, i])
+                yaws.append(root_yaw)
+        return torch.stack(origins, dim=1), torch.stack(yaws, dim=1)
+
+    def _features(
+        self, batch: dict[str, torch.Tensor], origins: torch.Tensor, yaws: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """The scene as seen from every frame plus the context (B, F, in_dim), the context alone, and
+        (training) which samples kept their scene (B, 1, 1)."""
+        robot, task = batch["robot_state"], batch["task_state"]
+        b, n_frames = yaws.shape
+        rot_t = yaw_matrix(yaws).transpose(-1, -2)  # world -> frame
+
+        def in_frame(points: torch.Tensor) -> torch.Tensor:  # (B, N, 3) world -> (B, F, N, 3) frame
+            rel = points[:, None, :, :] - origins[:, :, None, :]
+            return torch.einsum("bfij,bfnj->bfni", rot_t, rel)
+
+        tcp_pos = robot[:, 14:17][:, None]
+        tcp_rot = quat_xyzw_to_matrix(robot[:, 17:21])
+        tcp_in = in_frame(tcp_pos).reshape(b, n_frames, 3) / self.config.offset_scale
+        tcp_rot_in = torch.einsum("bfij,bjk->bfik", rot_t, tcp_rot)[..., :, 0:2].reshape(b, n_frames, 6)
+        # Where the robot's base (the world origin) is, seen from the frame: reach and the
+        # wrist's range depend on it (a screw turn starts at a yaw set by the arm's joint 7).
+        base_in = in_frame(torch.zeros_like(tcp_pos)).reshape(b, n_frames, 3) / self.config.offset_scale
+        parts = [tcp_in, tcp_rot_in, base_in, robot[:, None, 0:7].expand(b, n_frames, 7)]
+        if len(self.pose_index):
+            pose = task[:, self.pose_index]
+            pos_in = in_frame(pose[..., 0:3]) / self.config.offset_scale
+            rel_yaw = quat_wxyz_yaw(pose[..., 3:7])[:, None, :] - yaws[:, :, None]
+            parts += [pos_in.flatten(2), torch.cos(rel_yaw), torch.sin(rel_yaw)]
+        if len(self.point_index):
+            parts.append(in_frame(task[:, self.point_index]).flatten(2) / self.config.offset_scale)
+        if len(self.scalar_index):
+            scalars = (task[:, self.scalar_index] - self.scalar_mean) / self.scalar_std
+            parts.append(scalars[:, None].expand(b, n_frames, -1))
+        scene = torch.cat(parts, dim=-1)
+        keep = None
+        if self.training and self.config.scene_dropout > 0:
+            # Dropout of the whole scene, per sample: part of the time the heads must place the
+            # target from (frame, k, variation) alone, which is what makes constant offsets exact.
+            keep = torch.rand(b, 1, 1, device=scene.device) >= self.config.scene_dropout
+            scene = scene * keep
+        context = self._context(batch, b, n_frames)
+        return torch.cat([scene, context], dim=-1), context, keep
+
+    def _context(self, batch: dict[str, torch.Tensor], b: int, n_frames: int) -> torch.Tensor:
+        """Which frame, which key action, which variation: (B, F, n_frames + max_k + words)."""
+        k = F.one_hot(batch["k"].long().clamp(0, self.config.max_key_actions - 1), self.config.max_key_actions)
+        dtype = self.frame_eye.dtype
+        return torch.cat(
+            [
+                self.frame_eye.expand(b, n_frames, n_frames),
+                k[:, None].to(dtype).expand(b, n_frames, -1),
+                self._variation_features(batch["variation"].long())[:, None].expand(b, n_frames, -1),
+            ],
+            dim=-1,
+        )
+
+    def _variation_features(self, variation: torch.Tensor) -> torch.Tensor:
+        ids = self.description_ids[variation]
+        mask = (ids != self.word_embedding.padding_idx).to(self.word_embedding.weight.dtype)
+        return (self.word_embedding(ids) * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1)
+
+    # ------------------------------------------------------------------ model
+    def frame_predictions(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Every frame's prediction: position (B, F, 3) [m, world], rotation (B, F, 3, 3),
+        gripper / collision logits and score (B, F), hidden features (B, F, H)."""
+        origins, yaws = self._frames(batch)
+        inputs, context, keep = self._features(batch, origins, yaws)
+        features = self.trunk(inputs)
+        residual = self.head(features)
+        if keep is not None:
+            residual = residual * keep
+        out = self.base_net(context) + residual
+        rot = yaw_matrix(yaws)
+        position = origins + torch.einsum("bfij,bfj->bfi", rot, out[..., 0:3] * self.config.offset_scale)
+        rotation = rot @ rotation_6d_to_matrix(out[..., 3:9] + features.new_tensor([1, 0, 0, 0, 1, 0]))
+        return {
+            "position": position,
+            "rotation": rotation,
+            "gripper_logit": out[..., 9],
+            "collision_logit": out[..., 10],
+            "score": self.score_net(context).squeeze(-1),
+            "features": features,
+            "residual": residual,
+            "scene_kept": keep,
+        }
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> PolicyOutput:
+        frames = self.frame_predictions(batch)
+        best = frames["score"].argmax(dim=-1)
+        pick = torch.arange(best.shape[0])
+        return PolicyOutput(
+            position=frames["position"][pick, best],
+            quaternion=matrix_to_quat_xyzw(frames["rotation"][pick, best]),
+            gripper_logit=frames["gripper_logit"][pick, best],
+            collision_logit=frames["collision_logit"][pick, best],
+            features=frames["features"][pick, best],
+            extras={"frames": frames, "best": best},
+        )
+
+    def _per_frame_loss(self, frames: dict[str, torch.Tensor], target: torch.Tensor) -> torch.Tensor:
+        """(B, F) imitation loss of every frame's prediction."""
+        config = self.config
+        position = ((frames["position"] - target[:, None, 0:3]) ** 2).sum(-1) / config.position_scale**2
+        # 1 - <q, q*>^2 = (3 - tr(R^T R*)) / 4: the sign-invariant quaternion term, on matrices.
+        target_rot = quat_xyzw_to_matrix(target[:, 3:7])[:, None]
+        trace = (frames["rotation"] * target_rot).sum(dim=(-1, -2))
+        rotation = rotation_weight(config.rotation_scale_deg) * (3 - trace) / 4
+        gripper = F.binary_cross_entropy_with_logits(
+            frames["gripper_logit"], target[:, None, 7].expand_as(frames["gripper_logit"]), reduction="none"
+        )
+        collision = F.binary_cross_entropy_with_logits(
+            frames["collision_logit"], target[:, None, 8].expand_as(frames["collision_logit"]), reduction="none"
+        )
+        return position + rotation + gripper + collision
+
+    def imitation_loss(self, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
+        config = self.config
+        target = batch["action"]
+        frames = output.extras["frames"]
+        per_frame = self._per_frame_loss(frames, target)
+        weights = torch.softmax(-per_frame.detach() / config.temperature, dim=-1)
+        # The uniform share on log(1 + L): frames that cannot place this target (the world frame
+        # for "above the block") keep a bounded gradient instead of swamping the shared trunk.
+        heads = (weights * per_frame).sum(-1).mean() + config.uniform_share * torch.log1p(per_frame).mean()
+        # The frame choice learns from the samples whose scene was dropped: there no head can have
+        # fitted a training scene, so the best frame is the one whose constant offset is right.
+        ce = -(weights * F.log_softmax(frames["score"], dim=-1)).sum(-1)
+        kept = frames.get("scene_kept")
+        if kept is not None and bool((~kept).any()):
+            ce = ce[~kept.reshape(-1)]
+        score = ce.mean()
+        # An L1 price on the scene-dependent residual of the chosen frames: the scene may move a
+        # target only where that explains the demos consistently (sparse), not to fit noise.
+        residual = (weights[..., None] * frames["residual"][..., 0:9].abs()).sum(1).mean()
+        loss = heads + score + config.residual_penalty * residual
+        with torch.no_grad():
+            chosen = per_frame.gather(1, output.extras["best"][:, None]).squeeze(1)
+            target_quat = F.normalize(target[:, 3:7], dim=-1)
+            cos = (output.quaternion * target_quat).sum(-1).abs().clamp(max=1.0)
+        parts = {
+            "heads": heads.item(),
+            "score": score.item(),
+            "residual": residual.item(),
+            "chosen": chosen.mean().item(),
+            "position_error_m": (output.position - target[:, 0:3]).norm(dim=-1).mean().item(),
+            "rotation_error_deg": math.degrees(2 * torch.arccos(cos).mean().item()),
+            "gripper_error": ((output.gripper_logit > 0).float() != target[:, 7]).float().mean().item(),
+            "collision_error": ((output.collision_logit > 0).float() != target[:, 8]).float().mean().item(),
+        }
+        return loss, parts

@@ -1,0 +1,1 @@
+"""The state MLP: the first baseline (anchored position regression over the flat state)."""
