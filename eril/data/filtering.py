@@ -1,11 +1,37 @@
-"""``eril filter``: flag atypical successful key actions with HDBSCAN (paper, Sec. 3.2).
+"""``eril filter``: flag atypical executions of key actions with HDBSCAN (paper, Sec. 3.2).
 
-Per task, HDBSCAN clusters the successful episodes' key actions in the standardised 2-D space
-(arm-motion magnitude [rad], action-level work [J]). Points that fall in no cluster (label -1)
-are atypical: re-grasps, stuck states, accidental contact, high torque for little motion.
+The paper clusters a task's key actions in the (arm-motion magnitude [rad], action-level work
+[J]) plane and removes the points in no cluster. Over all key actions of a multi-stage task
+that flags the rare *kinds* of key action (a task's one long transfer among short approaches:
+20-26 % of the samples), not atypical executions. Here the clustering runs per waypoint (the
+same step of the same scripted demo, e.g. ``grasp_handle``) over the successful demos' own
+rows (counterfactual rows are never clustered nor flagged), in the (arm motion, work, excess
+motion) space - excess motion being the arm motion beyond the direct joint-space distance to
+the next key action's state (:func:`excess_motion`), which exposes a detour even on a long
+move, where work and motion both grow and a detour hides among longer moves:
+
+1. each group's points are scaled robustly: (x - median) / spread, the spread the MAD (x 1.4826)
+   floored at ``spread_floor_rel`` of the median and at 0.02 rad / 0.5 J / 0.05 rad
+   (``spread_floor_*``), so that metering noise in a very repeatable step is not an anomaly;
+2. HDBSCAN (``allow_single_cluster``: one typical mode is the common case) finds the modes,
+   clusters of at least ``min_cluster_fraction`` of the group (and ``min_cluster_size_floor``);
+3. a point is atypical if HDBSCAN leaves it in no cluster *and* it lies more than
+   ``max_deviation`` robust spreads from its (``min_samples`` - 1)-th nearest neighbour in the
+   group: HDBSCAN alone also
+   rejects the continuous tails of a step's distribution (a contact that costs a little more,
+   a longer reach), which are ordinary executions; an atypical one lies apart.
+
+A group with fewer than ``2 * min_cluster_size_floor`` points is too small for HDBSCAN: all of
+its points are candidates for step 3. On 12 x 40 clean demos with
+8 % of the demos given one injected detour, collision or overshoot (:mod:`eril.data.inject`,
+``benchmarks/bench_filter.py``) it finds 89 % of the injected executions and removes 1.1 % of
+the clean key actions (the previous whole-task filter: 13 %); most of what it flags in clean
+data is itself atypical (IK wrist flips that quadruple a short move, planned paths at 17x the
+usual work), so precision against the injected ground truth alone is lower (see the benchmark).
+
 Nothing is deleted: a boolean ``atypical`` column is added to every data shard (False for key
-actions of failed episodes, which no learner trains on), the parameters go to
-``meta/filter.json`` and a scatter plot per task to ``plots/``.
+actions of failed episodes, which no learner trains on, and for counterfactual rows), the
+parameters go to ``meta/filter.json`` and a scatter plot per task to ``plots/``.
 """
 
 from __future__ import annotations
@@ -22,34 +48,134 @@ from sklearn.cluster import HDBSCAN
 from eril.data import schema
 from eril.data.dataset import load_key_actions
 from eril.data.schema import DatasetError
+from eril.errors import ConfigError
 
 
 @dataclass(frozen=True)
 class FilterConfig:
-    # A cluster needs at least this fraction of a task's key actions (and min_cluster_size_floor).
-    # Large clusters: only points in sparse regions far from the motion-work trend become noise
-    # (at 2 % a task's key actions split into many small clusters and ~20 % of them are noise).
+    # A cluster needs at least this fraction of a waypoint group's key actions (and
+    # min_cluster_size_floor): small enough that a variation's own mode is a cluster.
     min_cluster_fraction: float = 0.10
     min_cluster_size_floor: int = 5
     min_samples: int = 5  # density estimate neighbourhood (HDBSCAN's min_samples)
+    max_deviation: float = 4.0  # robust spreads to the (min_samples - 1)-th neighbour beyond which noise is atypical
+    spread_floor_rel: float = 0.05  # spread at least this fraction of the group's median
+    spread_floor_motion: float = 0.02  # rad
+    spread_floor_work: float = 0.5  # J
+    spread_floor_excess: float = 0.05  # rad
+    use_excess_motion: bool = True  # the detour measure as a third coordinate (see excess_motion)
 
 
-def atypical_mask(arm_motion: np.ndarray, work: np.ndarray, config: FilterConfig) -> tuple[np.ndarray, dict]:
-    """HDBSCAN noise points of one task, in the standardised (arm motion, work) plane."""
-    points = np.column_stack([arm_motion, work]).astype(np.float64)
+def _robust_scale(
+    points: np.ndarray, config: FilterConfig, abs_floor: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Median, floored MAD spread and the floor itself, per column."""
+    med = np.median(points, axis=0)
+    mad = 1.4826 * np.median(np.abs(points - med), axis=0)
+    floor = np.maximum(config.spread_floor_rel * np.abs(med), abs_floor)
+    return med, np.maximum(mad, floor), floor
+
+
+def _isolation(z: np.ndarray, k: int) -> np.ndarray:
+    """Distance of every point to its k-th nearest other point of the group (z units).
+
+    The tails of a waypoint's distribution (a contact that costs a little more, a longer reach)
+    are continuous: each point there has neighbours close by. An atypical execution lies apart,
+    and so does a handful of them (fewer than k) that resemble each other.
+    """
+    d = np.linalg.norm(z[:, None, :] - z[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    return np.sort(d, axis=1)[:, k - 1]
+
+
+def atypical_mask(
+    arm_motion: np.ndarray, work: np.ndarray, config: FilterConfig, excess: np.ndarray | None = None
+) -> tuple[np.ndarray, dict]:
+    """Atypical executions among one waypoint's key actions (see the module docstring).
+
+    ``excess``: optional detour measure per key action [rad] (see :func:`excess_motion`); NaN
+    where unknown (taken as the group's median).
+    """
+    columns = [arm_motion, work]
+    abs_floor = [config.spread_floor_motion, config.spread_floor_work]
+    if excess is not None and np.isfinite(excess).any():
+        excess = np.asarray(excess, dtype=np.float64)
+        columns.append(np.where(np.isfinite(excess), excess, np.nanmedian(excess)))
+        abs_floor.append(config.spread_floor_excess)
+    points = np.column_stack(columns).astype(np.float64)
     n = len(points)
+    if n == 0:
+        raise DatasetError("no key actions to filter")
+    if not np.isfinite(points).all():
+        raise DatasetError("arm_motion / action_work hold non-finite values: the dataset is damaged")
+    center, spread, floor = _robust_scale(points, config, np.asarray(abs_floor))
+    z = (points - center) / spread
+    params: dict = {"n": n}
     if n < 2 * config.min_cluster_size_floor:
-        raise DatasetError(
-            f"{n} successful key actions are too few to cluster (need {2 * config.min_cluster_size_floor})"
+        labels = np.full(n, -1)  # too few for density estimates: every point is a candidate
+        params["method"] = "isolation only (group too small for HDBSCAN)"
+    else:
+        params.update(
+            method="hdbscan",
+            min_cluster_size=max(config.min_cluster_size_floor, int(round(config.min_cluster_fraction * n))),
+            min_samples=min(config.min_samples, n - 1),
         )
-    std = points.std(axis=0)
-    z = (points - points.mean(axis=0)) / np.where(std > 0, std, 1.0)
-    params = {
-        "min_cluster_size": max(config.min_cluster_size_floor, int(round(config.min_cluster_fraction * n))),
-        "min_samples": min(config.min_samples, n - 1),
-    }
-    labels = HDBSCAN(**params, copy=True).fit_predict(z)
-    return labels == -1, {**params, "n_clusters": int(labels.max() + 1)}
+        labels = HDBSCAN(
+            min_cluster_size=params["min_cluster_size"],
+            min_samples=params["min_samples"],
+            allow_single_cluster=True,
+            copy=True,
+        ).fit_predict(z)
+    deviation = _isolation(z, max(1, min(config.min_samples - 1, n - 1))) if n > 1 else np.zeros(n)
+    mask = (labels == -1) & (deviation > config.max_deviation)
+    params.update(n_clusters=int(labels.max() + 1), n_noise=int((labels == -1).sum()), n_atypical=int(mask.sum()))
+    return mask, params
+
+
+def excess_motion(rows: pd.DataFrame) -> pd.Series:
+    """Arm motion beyond the direct joint-space distance of each key action [rad].
+
+    ``arm_motion`` minus ||q_(k+1) - q_k||, with q_k from ``observation.state`` of key action k
+    and q_(k+1) from the next key action of the same demo: about 0 for a straight move, large
+    for a detour or an overshoot, whatever the length of the move (on which work and motion
+    both grow, so that a detour hides among longer moves in the (motion, work) plane alone).
+    NaN for a demo's last key action (its end state is not in the dataset).
+    """
+    q = np.stack(rows["observation.state"].to_numpy())[:, :7] if len(rows) else np.zeros((0, 7))
+    frame = pd.DataFrame(q, index=rows.index)
+    frame["task"], frame["episode"], frame["k"] = rows["task"], rows["episode"], rows["k"]
+    frame = frame.sort_values(["task", "episode", "k"])
+    nxt = frame.groupby(["task", "episode"])[list(range(7))].shift(-1)
+    same_next = frame.groupby(["task", "episode"])["k"].shift(-1) == frame["k"] + 1
+    direct = np.linalg.norm(nxt.to_numpy() - frame[list(range(7))].to_numpy(), axis=1)
+    direct = np.where(same_next.to_numpy(), direct, np.nan)
+    return pd.Series(rows.loc[frame.index, "arm_motion"].to_numpy() - direct, index=frame.index).reindex(rows.index)
+
+
+def flag_atypical(frame: pd.DataFrame, config: FilterConfig | None = None) -> tuple[pd.Series, dict]:
+    """The ``atypical`` flag of every row of a key-action frame, and the parameters per task and waypoint.
+
+    Only successful demos' own rows are clustered (grouped by task and waypoint); all other
+    rows (failed demos, counterfactual executions) are False.
+    """
+    config = config or FilterConfig()
+    flags = pd.Series(False, index=frame.index)
+    expert = frame["episode_success"].astype(bool)
+    if "counterfactual" in frame.columns:
+        expert &= ~frame["counterfactual"].astype(bool)
+    params: dict = {}
+    use_excess = config.use_excess_motion and "observation.state" in frame.columns
+    excess = excess_motion(frame[expert]) if use_excess else None
+    for (task, waypoint), rows in frame[expert].groupby(["task", "waypoint"], sort=True):
+        mask, p = atypical_mask(
+            rows["arm_motion"].to_numpy(),
+            rows["action_work"].to_numpy(),
+            config,
+            None if excess is None else excess[rows.index].to_numpy(),
+        )
+        flags.loc[rows.index[mask]] = True
+        params.setdefault(task, {})[waypoint] = p
+    return flags, params
 
 
 def _plot(path: Path, task: str, motion: np.ndarray, work: np.ndarray, atypical: np.ndarray) -> None:
@@ -87,25 +213,32 @@ def _validate(config: FilterConfig) -> None:
 def filter_dataset(root: str | Path, config: FilterConfig | None = None, plots: bool = True) -> pd.DataFrame:
     """Flag atypical key actions in place; returns a per-task summary table."""
     config = config or FilterConfig()
-    _validate(config)
+    if not 0.0 < config.min_cluster_fraction <= 1.0:
+        raise ConfigError(f"--min-cluster-fraction must be in (0, 1], got {config.min_cluster_fraction}")
+    if config.min_samples < 1:
+        raise ConfigError(f"--min-samples must be at least 1, got {config.min_samples}")
+    if not config.max_deviation > 0:
+        raise ConfigError(f"max_deviation must be positive, got {config.max_deviation}")
     root = Path(root)
     frame = load_key_actions(root)
-    frame["atypical"] = False
-    summary, params = [], {}
+    if "counterfactual" not in frame.columns:
+        frame["counterfactual"] = False
     for task, rows in frame.groupby("task", sort=True):
-        ok = rows[rows["episode_success"]]
-        if ok.empty:
+        if not (rows["episode_success"].astype(bool) & ~rows["counterfactual"].astype(bool)).any():
             raise DatasetError(f"task {task!r} in {root} has no successful episodes to filter")
-        mask, p = atypical_mask(ok["arm_motion"].to_numpy(), ok["action_work"].to_numpy(), config)
-        frame.loc[ok.index[mask], "atypical"] = True
-        params[task] = p
+    frame["atypical"], per_waypoint = flag_atypical(frame, config)
+    summary = []
+    for task, rows in frame.groupby("task", sort=True):
+        ok = rows[rows["episode_success"].astype(bool) & ~rows["counterfactual"].astype(bool)]
+        mask = ok["atypical"].to_numpy()
         summary.append(
             {
                 "task": task,
                 "key_actions": len(ok),
                 "atypical": int(mask.sum()),
                 "removed_%": 100.0 * mask.mean(),
-                "clusters": p["n_clusters"],
+                "waypoints": len(per_waypoint[task]),
+                "clusters": sum(p["n_clusters"] for p in per_waypoint[task].values()),
             }
         )
         if plots:
@@ -118,10 +251,10 @@ def filter_dataset(root: str | Path, config: FilterConfig | None = None, plots: 
             )
     _write_column(root, frame)
     meta = {
-        "method": "sklearn.cluster.HDBSCAN",
-        "space": ["arm_motion (standardised)", "action_work (standardised)"],
+        "method": "sklearn.cluster.HDBSCAN per (task, waypoint), noise beyond max_deviation robust spreads",
+        "space": ["arm_motion", "action_work", "excess_motion (rad, see excess_motion)"],
         "config": asdict(config),
-        "per_task": params,
+        "per_task": per_waypoint,
         "counts": {s["task"]: {"key_actions": s["key_actions"], "atypical": s["atypical"]} for s in summary},
     }
     (root / "meta" / "filter.json").write_text(json.dumps(meta, indent=2))
@@ -130,7 +263,9 @@ def filter_dataset(root: str | Path, config: FilterConfig | None = None, plots: 
 
 def _write_column(root: Path, frame: pd.DataFrame) -> None:
     """Add/replace the ``atypical`` column in every complete data shard (atomic rewrite)."""
-    flags = frame.set_index(["task", "episode", "k"])["atypical"]
+    # Only demo rows can be atypical, and they are unique per (task, episode, k).
+    demo = ~frame["counterfactual"].astype(bool)
+    flags = frame[demo].set_index(["task", "episode", "k"])["atypical"]
     for path in sorted((root / "data").glob("*/shard-*.parquet")):
         if not (root / "episodes" / path.parent.name / path.name).exists():
             continue
@@ -138,7 +273,10 @@ def _write_column(root: Path, frame: pd.DataFrame) -> None:
         keys = pd.MultiIndex.from_arrays(
             [table["task"].to_numpy(zero_copy_only=False), table["episode"].to_numpy(), table["k"].to_numpy()]
         )
-        column = pa.array(flags.reindex(keys).fillna(False).to_numpy(dtype=bool))
+        values = np.array(flags.reindex(keys).fillna(False).to_numpy(dtype=bool))
+        if "counterfactual" in table.column_names:
+            values &= ~np.asarray(table["counterfactual"].to_numpy(zero_copy_only=False), dtype=bool)
+        column = pa.array(values)
         if "atypical" in table.column_names:
             table = table.set_column(table.column_names.index("atypical"), "atypical", column)
         else:
