@@ -132,8 +132,20 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
 
     tasks = parse_task_list(args.tasks) if args.tasks else None
     config = BCConfig(policy=args.policy, seed=args.seed, max_epochs=args.max_epochs)
-    print(train_policies(args.dataset, args.out, tasks, config))
+    print(train_policies(args.dataset, args.out, tasks, config, overwrite=args.overwrite))
     print(f"{args.policy} policies in {args.out}/<task>")
+    return 0
+
+
+def _cmd_probe_predictor(args: argparse.Namespace) -> int:
+    from eril.predictor.probe import ProbeConfig, probe_predictors
+    from eril.tasks.registry import parse_task_list
+
+    tasks = parse_task_list(args.tasks) if args.tasks else None
+    config = ProbeConfig(states=args.states, random_directions=args.random_directions, tie_J=args.tie)
+    table, _ = probe_predictors(args.predictor_dir, args.dataset, tasks, config)
+    print(table)
+    print(f"wrote {Path(args.predictor_dir) / 'probe.md'} and probe.json")
     return 0
 
 
@@ -317,6 +329,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"
     )
     tp.set_defaults(func=_cmd_train_predictor)
+    probe = sub.add_parser(
+        "probe-predictor",
+        help="does a predictor know how work depends on the action? MAE by perturbation, ranking, gradient steps",
+    )
+    probe.add_argument("predictor_dir", help="one predictor per task (train-predictor output <dir>/<variant>)")
+    probe.add_argument("dataset", help="a dataset collected with --counterfactuals K (its held-out episodes)")
+    probe.add_argument("--tasks", default=None)
+    probe.add_argument("--states", type=int, default=40, help="held-out states executed along gradient/random steps")
+    probe.add_argument("--random-directions", type=int, default=2)
+    probe.add_argument("--tie", type=float, default=0.5, help="J: pairs closer than this are not ranked")
+    probe.set_defaults(func=_cmd_probe_predictor)
     from eril.policy import DEFAULT_POLICY, registered_policies
 
     tpol = sub.add_parser("train-policy", help="behaviour-clone a registered keyframe policy, one per task")
@@ -330,6 +353,9 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"registered policy (eril/policy/<name>/): {', '.join(registered_policies())}; default {DEFAULT_POLICY}",
     )
     tpol.add_argument("--max-epochs", type=int, default=1500)
+    tpol.add_argument(
+        "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"
+    )
     tpol.add_argument("--seed", type=int, default=0)
     tpol.set_defaults(func=_cmd_train_policy)
     ft = sub.add_parser("finetune", help="energy-regularised fine-tuning: L_task + lambda * normalised predicted work")

@@ -11,25 +11,37 @@ from tqdm import tqdm
 from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
 from eril.policy.checkpoint import save_policy
+from eril.policy.data import expert_rows
 from eril.policy.train import BCConfig, policy_config_for, train_policy
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
-from eril.resume import checkpoint_done
+from eril.resume import check_or_retrain, frame_fingerprint
 
 
-def train_task_policy(frame, task_info: dict, task: str, directory: Path, config: BCConfig) -> dict:
-    """Behaviour-clone ``task`` into ``directory`` unless it is there with these settings; returns
-    the training record. ``task_info``: the dataset's ``meta/info.json`` entry of the task."""
-    if not checkpoint_done(directory, bc_config=asdict(config)):
+def train_task_policy(
+    frame, task_info: dict, task: str, directory: Path, config: BCConfig, overwrite: bool = False
+) -> dict:
+    """Behaviour-clone ``task`` into ``directory`` unless it is there from the same demos and
+    settings (another dataset or settings there: :class:`eril.errors.ResumeError`, or retrain with
+    ``overwrite``); returns the training record. ``task_info``: the dataset's ``meta/info.json``
+    entry of the task."""
+    rows = expert_rows(frame[frame["task"] == task])
+    columns = ["episode", "k", "variation", "observation.state", "observation.task_state", "action"]
+    expected = {"bc_config": asdict(config), "data_fingerprint": frame_fingerprint(rows[columns])}
+    if not check_or_retrain(directory, expected, overwrite):
         policy_config = policy_config_for(task, task_info, config)
-        policy, record = train_policy(frame[frame["task"] == task], policy_config, config)
-        save_policy(policy, directory, {"bc_config": asdict(config), "train": record})
+        policy, record = train_policy(rows, policy_config, config)
+        save_policy(policy, directory, {**expected, "train": record})
         training_curves(directory / "curve.png", record["history"], f"{task}: behaviour cloning", record["best_epoch"])
     return json.loads((directory / "config.json").read_text())["train"]
 
 
 def train_policies(
-    dataset: str | Path, out: str | Path, tasks: list[str] | None = None, config: BCConfig | None = None
+    dataset: str | Path,
+    out: str | Path,
+    tasks: list[str] | None = None,
+    config: BCConfig | None = None,
+    overwrite: bool = False,
 ):
     """Train (or resume) a policy per task into ``out/<task>``; writes a validation table."""
     config = config or BCConfig()
@@ -39,7 +51,7 @@ def train_policies(
     tasks = tasks or sorted(frame["task"].unique())
     rows = []
     for task in tqdm(tasks, desc="behaviour cloning", leave=False):
-        record = train_task_policy(frame, info["tasks"][task], task, out / task, config)
+        record = train_task_policy(frame, info["tasks"][task], task, out / task, config, overwrite)
         rows.append(
             [
                 paper_name(task),

@@ -70,13 +70,24 @@ def split_episodes(episodes: np.ndarray, config: PredictorConfig, task: str) -> 
 
 
 def task_rows(frame: pd.DataFrame, task: str) -> pd.DataFrame:
-    """Successful key actions of one task, with the columns and values validated."""
+    """Successful key actions of one task (expert and executable counterfactual ones), validated.
+
+    Counterfactual rows (``eril collect --counterfactuals K``) share their expert row's state and
+    episode, so the split by episode keeps them on the same side: the predictor learns how work
+    changes with the action from them."""
     missing = [c for c in REQUIRED_COLUMNS if c not in frame.columns]
     if missing:
         raise PredictorError(f"the dataset lacks the columns {missing} that the predictor needs")
     rows = frame[(frame["task"] == task) & frame["episode_success"]]
     if rows.empty:
         raise PredictorError(f"task {task!r} has no successful key actions in the dataset")
+    if "counterfactual" in rows.columns:
+        # A counterfactual action that could not be executed has no work label (NaN): a policy
+        # issuing it fails its episode, which the regression cannot use; expert labels must be finite.
+        counterfactual = rows["counterfactual"].astype(bool).to_numpy()
+        rows = rows[~counterfactual | np.isfinite(rows["action_work"].to_numpy(dtype=np.float64))]
+    if "atypical" in rows.columns:
+        rows = rows.assign(atypical=rows["atypical"].fillna(False).astype(bool))
     work = rows["action_work"].to_numpy(dtype=np.float64)
     if not np.all(np.isfinite(work)):
         bad = rows.loc[~np.isfinite(work), ["episode", "k"]].to_numpy().tolist()[:5]
