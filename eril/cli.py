@@ -86,6 +86,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         f"{summary['new_episodes'] / max(summary['wall_s'], 1e-9):.2f} episodes/s, "
         f"{summary['physics_steps'] / max(summary['wall_s'], 1e-9):.0f} physics steps/s"
     )
+    if summary.get("filter_invalidated"):
+        print(f"new shards have no HDBSCAN flags: {args.out}/meta/filter.json was removed; run `eril filter {args.out}`")
     return 0
 
 
@@ -352,7 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=registered_policies(),
         help=f"registered policy (eril/policy/<name>/): {', '.join(registered_policies())}; default {DEFAULT_POLICY}",
     )
-    tpol.add_argument("--max-epochs", type=int, default=1500)
+    tpol.add_argument("--max-epochs", type=int, default=400)
     tpol.add_argument(
         "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"
     )

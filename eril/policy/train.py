@@ -25,9 +25,11 @@ class BCConfig:
     policy_settings: dict = field(default_factory=dict)  # overrides of the policy config's sizes
     lr: float = 1e-3
     weight_decay: float = 1e-4
-    batch_size: int = 256
-    max_epochs: int = 1500
-    patience: int = 200
+    # 64 / 400 / 100: a task has 200-1,700 expert key actions, so small batches give enough steps
+    # (the object-frame policy's val error was still falling at 150 epochs of batch 256).
+    batch_size: int = 64
+    max_epochs: int = 400
+    patience: int = 100
     val_fraction: float = 0.15
     seed: int = 0
     threads: int = 1
