@@ -5,6 +5,10 @@ Run: python benchmarks/bench_collect.py [--tasks all] [--demos 10]
 Collects the same episodes twice into temporary directories, with 1 and with 2 workers, and
 prints wall time, episodes/s, physics steps/s, the scaling ratio, and the projected time for
 the paper's 100 demos per task.
+
+With ``--counterfactuals 0,4,8``: one worker, the same episodes collected with K perturbed
+actions (and the expert action) re-executed from each key action's snapshot; prints
+episodes/min and seconds per counterfactual execution, (wall(K) - wall(0)) / executions.
 """
 
 from __future__ import annotations
@@ -18,12 +22,34 @@ from eril.data.dataset import load_key_actions
 from eril.tasks.registry import parse_task_list
 
 
+def counterfactual_cost(tasks: list[str], demos: int, ks: list[int]) -> None:
+    walls = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in ks:
+            out = Path(tmp) / f"k{k}"
+            config = CollectConfig(tasks=tasks, demos=demos, out=str(out), workers=1, shard_size=5, counterfactuals=k)
+            r = collect(config, command="bench")
+            rows = load_key_actions(out)
+            n_cf = int(rows["counterfactual"].sum())
+            walls[k] = r["wall_s"]
+            invalid = int((rows["counterfactual"] & (rows["motion"] == "invalid")).sum())
+            per_cf = (r["wall_s"] - walls[ks[0]]) / n_cf if n_cf and k != ks[0] else float("nan")
+            print(
+                f"K = {k}: {r['wall_s']:7.1f} s, {60 * r['episodes'] / r['wall_s']:6.1f} episodes/min, "
+                f"{n_cf} counterfactual rows ({invalid} invalid), {per_cf:.3f} s per counterfactual execution"
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--tasks", default="all")
     parser.add_argument("--demos", type=int, default=10)
+    parser.add_argument("--counterfactuals", default="", help="comma-separated K values, e.g. 0,4,8")
     args = parser.parse_args()
     tasks = parse_task_list(args.tasks)
+    if args.counterfactuals:
+        counterfactual_cost(tasks, args.demos, [int(k) for k in args.counterfactuals.split(",")])
+        return
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
