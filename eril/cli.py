@@ -87,7 +87,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         f"{summary['physics_steps'] / max(summary['wall_s'], 1e-9):.0f} physics steps/s"
     )
     if summary.get("filter_invalidated"):
-        print(f"new shards have no HDBSCAN flags: {args.out}/meta/filter.json was removed; run `eril filter {args.out}`")
+        print(f"new shards lack HDBSCAN flags: {args.out}/meta/filter.json was removed; run `eril filter {args.out}`")
     return 0
 
 

@@ -84,6 +84,11 @@ class CollectConfig:
         return out
 
 
+# Recorded in info.json: how episode seeds are derived. A dataset whose seeds came from the
+# task's index in TASK_NAMES (before) cannot be resumed by this eril without mixing the schemes.
+EPISODE_SEEDS = "sha256(task name)"
+
+
 def task_key(task: str) -> int:
     """A stable integer from the task's name (sha256): adding or reordering tasks reseeds none."""
     return int.from_bytes(hashlib.sha256(task.encode()).digest()[:8], "little")
@@ -294,6 +299,7 @@ def _info(config: CollectConfig, command: str) -> dict:
             "k": {"dtype": "int32", "shape": [1], "description": "key-action index (step-count feature)"},
         },
         "shard_manifests": schema.MANIFEST_VERSION,
+        "episode_seeds": EPISODE_SEEDS,
         "complete": False,
     }
 
@@ -388,6 +394,11 @@ def collect(config: CollectConfig, command: str = "") -> dict:
             info = _info(config, command or " ".join(sys.argv))
             _write_info(info_path, info)
         pending = _pending(root, config)
+        if pending and info.get("episode_seeds") != EPISODE_SEEDS:
+            raise DatasetError(
+                f"{root} was collected by an older eril (episode seeds from the task's list index, an earlier "
+                "robot model); resuming it would mix two kinds of episodes: collect into a new --out"
+            )
         filter_json = root / "meta" / "filter.json"
         stale_filter = bool(pending) and filter_json.exists()
         if stale_filter:

@@ -5,6 +5,7 @@ Issue 11, cases 1 (truncated shard, "delete it and rerun" loses data), 4 (two co
 for binary / non-object info.json and an ``--out`` that is a file or not writable.
 """
 
+import json
 import os
 import shutil
 import subprocess
@@ -237,3 +238,13 @@ def test_out_is_a_file_or_not_writable(tmp_path, capsys):
     assert "cannot write into" in one_line_error(capsys)
     assert main(["collect", "--tasks", "push_buttons", "--demos", "1", "--out", "/proc/eril-not-writable"]) == 2
     assert "cannot write into" in one_line_error(capsys)
+
+
+def test_resuming_a_dataset_of_an_older_eril_is_refused(copy, small_dataset):
+    info = json.loads((copy / "meta" / "info.json").read_text())
+    del info["episode_seeds"]  # what collections before seeds-from-names wrote
+    (copy / "meta" / "info.json").write_text(json.dumps(info))
+    collect(same_settings(copy, small_dataset[1]))  # complete: nothing to resume, fine
+    schema.manifest_path(copy, "push_buttons", 0, 2).unlink()
+    with pytest.raises(DatasetError, match="collected by an older eril"):
+        collect(same_settings(copy, small_dataset[1]))
