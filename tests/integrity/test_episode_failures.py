@@ -12,7 +12,7 @@ import pytest
 import toppra.algorithm
 
 from eril.errors import InvalidActionError
-from eril.sim import executor
+from eril.sim import executor, motion
 from eril.sim.timing import TimingError
 from eril.tasks.demo import DemoRunner
 from eril.tasks.env import TaskEnv
@@ -80,12 +80,12 @@ def test_ik_library_exception_ends_only_the_episode(env, monkeypatch):
 
 def test_planner_exception_ends_only_the_episode(env, monkeypatch):
     # The straight line is refused, so the collision-checked planner (OMPL) must run; it fails.
-    monkeypatch.setattr(executor.PandaSim, "_linear_path", lambda self, *a: (None, "forced"))
+    monkeypatch.setattr(motion.MotionChooser, "_linear_path", lambda self, *a: (None, "forced"))
 
     def planner_crash(*args, **kwargs):
         raise RuntimeError("OMPL: the state space is empty")
 
-    monkeypatch.setattr(executor, "plan_to_any", planner_crash)
+    monkeypatch.setattr(motion, "plan_to_any", planner_crash)
     env.reset(seed=0, options={"variation": 0})
     info = step_first(env, first_action(env, ignore_collisions=0.0))
     assert info["invalid_action"] == "RuntimeError: OMPL: the state space is empty"
