@@ -11,14 +11,19 @@ from eril.data.schema import read_info
 
 
 def summarize(root: str | Path) -> pd.DataFrame:
-    """Per task: episodes, success, key actions, trajectory and action work (successful episodes)."""
+    """Per task: episodes, success, key actions, trajectory and action work (successful episodes).
+
+    Key actions and E_act are the demos' own (counterfactual rows, if collected, are counted apart).
+    Loading verifies every shard against its manifest, so a damaged dataset is an error here.
+    """
     read_info(root)
     episodes = load_episodes(root)
     actions = load_key_actions(root)
     rows = []
+    demo = ~actions["counterfactual"].astype(bool)  # counterfactual rows are not the demos' key actions
     for task, eps in episodes.groupby("task", sort=True):
         ok = eps[eps["success"]]
-        acts = actions[(actions["task"] == task) & actions["episode_success"]]
+        acts = actions[(actions["task"] == task) & actions["episode_success"] & demo]
         row = {
             "task": task,
             "episodes": len(eps),
@@ -32,5 +37,8 @@ def summarize(root: str | Path) -> pd.DataFrame:
         }
         if "atypical" in acts.columns:
             row["atypical"] = int(acts["atypical"].sum())
+        counterfactual = int(((actions["task"] == task) & ~demo).sum())
+        if counterfactual:
+            row["counterfactual_rows"] = counterfactual
         rows.append(row)
     return pd.DataFrame(rows)

@@ -248,3 +248,14 @@ def test_resuming_a_dataset_of_an_older_eril_is_refused(copy, small_dataset):
     schema.manifest_path(copy, "push_buttons", 0, 2).unlink()
     with pytest.raises(DatasetError, match="collected by an older eril"):
         collect(same_settings(copy, small_dataset[1]))
+
+
+def test_inspect_counts_the_demos_key_actions_not_counterfactual_rows(tmp_path):
+    from eril.data.inspect import summarize
+
+    out = tmp_path / "cf"
+    collect(CollectConfig(tasks=["push_buttons"], demos=2, out=str(out), counterfactuals=1), command="test")
+    episodes = load_episodes(out)
+    row = summarize(out).iloc[0]
+    assert row["key_actions"] == episodes.loc[episodes["success"], "n_key_actions"].sum()
+    assert row["counterfactual_rows"] > 0
