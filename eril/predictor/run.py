@@ -113,6 +113,9 @@ def train_predictors(
     frame = load_key_actions(dataset, tasks)
     tasks = tasks or sorted(frame["task"].unique())
     out.mkdir(parents=True, exist_ok=True)
+    results = {"main": _train_variant(frame, tasks, out, config, shared=False, overwrite=overwrite)}
+    # Written once the checkpoints in --out are known to come from this dataset (a refused
+    # resume leaves the record of the dataset they do come from).
     (out / "train_config.json").write_text(
         json.dumps(
             {
@@ -126,7 +129,6 @@ def train_predictors(
             indent=2,
         )
     )
-    results = {"main": _train_variant(frame, tasks, out, config, shared=False, overwrite=overwrite)}
     main_name = "filtered" if config.filtered else "unfiltered"
     headers = ["Task", "MAE [J]", "Rel. [%]"]
     rows = accuracy_rows(results["main"])

@@ -84,6 +84,7 @@ def test_train_predictor_refuses_another_dataset_in_the_same_out(predictor, smal
     err = one_line_error(capsys)
     assert "other inputs or settings" in err and "data" in err and "--overwrite" in err
     assert file_digest(weights) == digest  # the old model is neither kept silently nor replaced
+    assert json.loads((predictor / "train_config.json").read_text())["dataset"] == str(small_dataset[0])
     assert main(["train-predictor", str(other_dataset), "--out", str(predictor), *FAST, "--overwrite"]) == 0
     assert file_digest(weights) != digest
     # back to the first dataset for the other tests of this module
