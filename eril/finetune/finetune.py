@@ -209,7 +209,7 @@ def finetune_policy(
             scheduler.step()
             if use_energy and config.formulation == "constrained":
                 mu = max(0.0, mu + config.dual_lr * (float(task_loss) - budget))
-            running += float(value) * batch["action"].shape[0]
+            running += float(value.detach()) * batch["action"].shape[0]
         v_total, v_task, v_energy = validate()
         history["train_total"].append(running / n)
         history["val_total"].append(v_total)
