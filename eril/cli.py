@@ -157,7 +157,9 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
     from eril.tasks.registry import parse_task_list
 
     tasks = parse_task_list(args.tasks) if args.tasks else None
-    config = FinetuneConfig(lam=args.lam, max_epochs=args.max_epochs, seed=args.seed)
+    config = FinetuneConfig(
+        lam=args.lam, formulation=args.formulation, budget=args.budget, max_epochs=args.max_epochs, seed=args.seed
+    )
     predictor_dir = Path(args.predictor) / ("unfiltered" if args.unfiltered_predictor else "filtered")
     print(finetune_policies(args.dataset, args.policy, predictor_dir, args.out, tasks, config, args.overwrite))
     print(f"fine-tuned policies in {args.out}/<task>")
@@ -375,6 +377,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="retrain checkpoints in --out made from other policies, predictors, data or settings",
     )
+    ft.add_argument(
+        "--formulation",
+        default="fixed",
+        choices=["fixed", "per_waypoint", "projected", "constrained"],
+        help="fixed: the paper's L_task + lambda * normalised work; per_waypoint: normalised per key action; "
+        "projected: energy gradient without its component against imitation; constrained: minimise work "
+        "with L_task within --budget of the pretrained policy's (see eril/finetune/finetune.py)",
+    )
+    ft.add_argument("--budget", type=float, default=0.5, help="constrained: allowed relative increase of L_task")
     ft.set_defaults(func=_cmd_finetune)
     ev = sub.add_parser("evaluate", help="roll out policies (one per task) on fresh seeds: success and work")
     ev.add_argument("--policy", required=True, help="directory with one policy checkpoint per task")
