@@ -37,8 +37,14 @@ Full run: 6 main variants x 3 seeds x 34 x 12 = 7,344 episodes, the sweep (4 mor
 and 2 ablations x 20 x 12 = 1,440, data efficiency (10, 25, 50 demos; 100 is the baseline's
 seed 0) 3 x 20 x 12 = 720: 9,504 episodes, 40 min at 240/min (a 90 % baseline), about 115 min
 at 83/min (the old 30 % state MLP, which then exceeds the 2-hour budget with collection and
-training: run it with fewer ``eval_episodes``). Collection (100 demos + counterfactuals) and
-training take the rest. Quick run: 1 training seed, 4 episodes x 12 tasks per main variant,
+training: run it with fewer ``eval_episodes``). Collection and training take the rest.
+
+Counterfactual labels are the costly part of collection: measured here (quick settings, 20
+demos x 12 tasks with 2 counterfactuals per key action, machine loaded to 3-4x its cores),
+322 CPU s against about 72 s for the demos alone, i.e. about 0.5 CPU s per counterfactual per
+demo. The full run therefore takes ``counterfactuals`` = 4 (1200 demos x 4 x 0.5 s = 40 CPU
+min, about 20 min on 2 cores; 8 would double it and break the budget), the quick run 1.
+Quick run: 1 training seed, 4 episodes x 12 tasks per main variant,
 2 for the sweep and ablations, the data-efficiency points 10 and 20 demos at 2 episodes: 384
 episodes, 2-5 min; its figures are a smoke test, and the report says so.
 """
@@ -89,7 +95,7 @@ class ReproduceConfig:
     main_lambda: float = 10.0
     formulations: list[str] = field(default_factory=lambda: list(layout.FORMULATIONS))
     policy: str | None = None  # registered policy name; None = BCConfig's default
-    counterfactuals: int = 8  # perturbed executions per demo key action (if collection has them)
+    counterfactuals: int = 4  # perturbed executions per demo key action (if collection has them)
     data_efficiency: list[int] = field(default_factory=lambda: [10, 25, 50, 100])  # demos per task
     data_efficiency_episodes: int = 20
     workers: int = 2
@@ -120,7 +126,7 @@ class ReproduceConfig:
             side_episodes=2,
             lambdas=[0.0, 10.0],
             policy=policy,
-            counterfactuals=2,
+            counterfactuals=1,
             data_efficiency=[10, 20],
             data_efficiency_episodes=2,
             workers=workers,

@@ -4,14 +4,17 @@ the paper's tables with intervals, and a resume redoes nothing."""
 import json
 from dataclasses import replace
 
+import pytest
+
 from eril import layout
+from eril.errors import ErilError
 from eril.finetune.finetune import FinetuneConfig
 from eril.layout import RunLayout
 from eril.policy.train import BCConfig
 from eril.predictor.train import PredictorConfig
 from eril.report.paper import write_report
 from eril.report.tables import latex_table, markdown_table
-from eril.reproduce import ReproduceConfig, evaluation_plan, reproduce, variants
+from eril.reproduce import ReproduceConfig, evaluation_plan, formulations_available, reproduce, variants
 
 
 def test_tables_render():
@@ -33,6 +36,10 @@ def test_variants_and_seeds_follow_the_layout():
     assert str(run.policy("baseline", 1, "close_jar")) == "r/policies/baseline/seed_1/close_jar"
     quick = ReproduceConfig.quick_config()
     assert quick.train_seeds == 1 and quick.quick
+    with pytest.raises(ErilError, match="unknown formulations"):
+        ReproduceConfig(formulations=["fixed", "magic"])
+    with pytest.raises(ErilError, match="train_seeds must be at least 1"):
+        ReproduceConfig(train_seeds=0)
 
 
 def test_reproduce_end_to_end(tmp_path):
@@ -44,7 +51,7 @@ def test_reproduce_end_to_end(tmp_path):
         train_seeds=2,
         side_episodes=2,
         lambdas=[10.0],
-        formulations=["fixed"],
+        formulations=["fixed", "projected"] if formulations_available() else ["fixed"],
         counterfactuals=0,
         data_efficiency=[4, 8],
         data_efficiency_episodes=2,
@@ -71,6 +78,7 @@ def test_reproduce_end_to_end(tmp_path):
     summary = json.loads((report / "summary.json").read_text())
     assert set(summary["table2"]) >= {"baseline", "control", "ours", "paired_vs_baseline", "paired_vs_control"}
     assert set(summary["data_efficiency"]) == {"4", "8"}
+    assert set(summary["formulations"]) == set(config.formulations)
 
     run = RunLayout(config.out)
     for name, variant in variants(config).items():

@@ -277,6 +277,11 @@ def table2_main(ctx: ReportContext) -> str:
                 f"Paired work {name} averages the {len(cmp['average']['work_tasks'])} tasks with an episode both "
                 f"solved: {_tasks_text(cmp['average']['work_tasks'])}."
             )
+    covered = [
+        f"{name}: {_tasks_text(f['work'].tasks) if f and f['work'] else 'none'}"
+        for name, f in (("baseline", base), ("lambda = 0", ctrl), (f"lambda = {lam}", ours))
+    ]
+    notes.append("Unpaired work averages cover the tasks with a success: " + "; ".join(covered) + ".")
     if ours["per_seed_success"] and len(ours["per_seed_success"]) > 1:
         notes.append(_per_seed_sentence({"baseline": base, "lambda = 0": ctrl, f"lambda = {lam}": ours}))
     ctx.summary["table2"] = {
