@@ -24,10 +24,13 @@ move, where work and motion both grow and a detour hides among longer moves:
 A group with fewer than ``2 * min_cluster_size_floor`` points is too small for HDBSCAN: all of
 its points are candidates for step 3. On 12 x 40 clean demos with
 8 % of the demos given one injected detour, collision or overshoot (:mod:`eril.data.inject`,
-``benchmarks/bench_filter.py``) it finds 89 % of the injected executions and removes 1.1 % of
-the clean key actions (the previous whole-task filter: 13 %); most of what it flags in clean
+``benchmarks/bench_filter.py``) it finds 85-92 % of the injected executions (all collisions;
+the misses are detours and overshoots on long free-space moves and on a demo's last key
+action, whose excess motion is unknown) and removes 1.7 % of the clean key actions (1.1 % of
+the 12 x 50 d50 dataset; the previous whole-task filter: 13 %). Most of what it flags in clean
 data is itself atypical (IK wrist flips that quadruple a short move, planned paths at 17x the
-usual work), so precision against the injected ground truth alone is lower (see the benchmark).
+usual work), so precision against the injected ground truth alone is 0.39-0.43; over the flags
+the injection added, 0.92-0.93.
 
 Nothing is deleted: a boolean ``atypical`` column is added to every data shard (False for key
 actions of failed episodes, which no learner trains on, and for counterfactual rows), the
