@@ -33,6 +33,10 @@ MAX_ATTEMPTS = 10
 log = logging.getLogger(__name__)
 
 
+class _CallbackFailed(Exception):
+    """A caller's ``before_action`` hook raised: its exception is the cause, re-raised as it is."""
+
+
 @dataclass
 class KeyActionRecord:
     """One executed key action of a demo: what the learning code needs about it."""
@@ -111,6 +115,10 @@ class DemoRunner:
                 record.success = self.task.check_success(self.sim)
                 if not record.success:
                     record.failure = "the success condition does not hold after the last waypoint"
+            except _CallbackFailed as exc:
+                # Not the demo's failure: the caller's own hook (cameras, snapshots) broke, and
+                # recording that as a failed attempt would hide it behind a 0 % success dataset.
+                raise exc.__cause__ from None
             except MemoryError:
                 raise
             except Exception as exc:
@@ -144,7 +152,10 @@ class DemoRunner:
                 np.concatenate([pos, quat, [float(command > 0.5), float(wp.ignore_collisions)]])
             )
             if before_action is not None:
-                before_action(k)
+                try:
+                    before_action(k)
+                except Exception as exc:
+                    raise _CallbackFailed() from exc
             robot_state = sim.observe().to_vector()
             task_state = task.low_dim_state(sim).copy()
             result = sim.execute(action, linear_only=wp.linear, gripper_opening=opening)

@@ -119,3 +119,13 @@ def test_collection_survives_a_library_exception(monkeypatch):
     monkeypatch.setattr(executor.InverseKinematics, "solve", broken)
     record = DemoRunner("push_buttons").run(0, seed=1, max_attempts=1)
     assert not record.success and record.failure.startswith("NoSolutionFound:")
+
+
+def test_a_broken_caller_hook_is_not_hidden_as_a_failed_demo():
+    # A failure of the caller's own code (e.g. the camera renderer) must surface, not turn every
+    # demo into a recorded failure (a dataset with 0 % success and no error).
+    def broken_camera(k):
+        raise RuntimeError("EGL: no display")
+
+    with pytest.raises(RuntimeError, match="EGL: no display"):
+        DemoRunner("push_buttons").run(0, seed=1, max_attempts=3, before_action=broken_camera)
