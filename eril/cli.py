@@ -113,7 +113,12 @@ def _cmd_train_predictor(args: argparse.Namespace) -> int:
     from eril.predictor.train import PredictorConfig
     from eril.tasks.registry import parse_task_list
 
-    config = PredictorConfig(filtered=not args.unfiltered, seed=args.seed, max_epochs=args.max_epochs)
+    config = PredictorConfig(
+        filtered=not args.unfiltered,
+        counterfactuals=not args.expert_only,
+        seed=args.seed,
+        max_epochs=args.max_epochs,
+    )
     tasks = parse_task_list(args.tasks) if args.tasks else None
     train_predictors(
         args.dataset, args.out, tasks, config, ablation=args.ablation, shared=args.shared, overwrite=args.overwrite
@@ -326,6 +331,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--tasks", default=None, help="'all' or comma-separated names (default: all in the dataset)")
     tp.add_argument("--unfiltered", action="store_true", help="train on all successful samples (no HDBSCAN)")
     tp.add_argument("--ablation", action="store_true", help="also train the other variant: filtered vs unfiltered")
+    tp.add_argument(
+        "--expert-only", action="store_true", help="leave out counterfactual rows (the paper's predictor)"
+    )
     tp.add_argument("--shared", action="store_true", help="also train one shared model with a task embedding")
     tp.add_argument("--max-epochs", type=int, default=3000)
     tp.add_argument("--seed", type=int, default=0)

@@ -138,6 +138,9 @@ class KeyframePolicy(nn.Module, ABC):
     def fit_normalization(self, batch: dict[str, torch.Tensor]) -> None:  # noqa: B027 (optional hook)
         """Set input/output statistics from the training split before training (optional)."""
 
+    def on_epoch_end(self, epoch: int, train: dict[str, torch.Tensor]) -> None:  # noqa: B027 (optional hook)
+        """Called by behaviour cloning after every epoch with the training split (optional)."""
+
     @torch.no_grad()
     def fit_demo_length(self, variation: torch.Tensor, k: torch.Tensor) -> None:
         """Record, per variation, how many key actions its demonstrations take."""

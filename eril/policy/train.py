@@ -113,6 +113,7 @@ def train_policy(rows: pd.DataFrame, policy_config: PolicyConfig, config: BCConf
             loss.backward()
             optimizer.step()
             total += loss.item() * batch["action"].shape[0]
+        policy.on_epoch_end(epoch, train)
         val_loss, _ = evaluate_loss(policy, val)
         history["train_loss"].append(total / n)
         history["val_loss"].append(val_loss)

@@ -41,6 +41,9 @@ class PredictorConfig:
     val_fraction: float = 0.15
     test_fraction: float = 0.15
     filtered: bool = True  # drop HDBSCAN-atypical key actions from training
+    # Train on the counterfactual executions too (datasets from `eril collect --counterfactuals K`):
+    # the paper's predictor sees expert actions only, where the action is a function of the state.
+    counterfactuals: bool = True
     seed: int = 0
     threads: int = 1  # torch CPU threads: one is fastest for an MLP this small
 
@@ -97,8 +100,12 @@ def task_rows(frame: pd.DataFrame, task: str) -> pd.DataFrame:
 
 def tensors(rows: pd.DataFrame, task_index: dict[str, int] | None = None) -> tuple[torch.Tensor, ...]:
     """(state, action, k, work, task_id) tensors of a set of key actions."""
-    state = torch.tensor(np.stack(rows["observation.state"].to_numpy()), dtype=torch.float32).reshape(-1, 21)
-    action = torch.tensor(np.stack(rows["action"].to_numpy()), dtype=torch.float32).reshape(-1, 9)
+    def stack(column: str, dim: int) -> torch.Tensor:
+        values = rows[column].to_numpy()
+        array = np.stack(values) if len(values) else np.zeros((0, dim))
+        return torch.tensor(array, dtype=torch.float32).reshape(-1, dim)
+
+    state, action = stack("observation.state", 21), stack("action", 9)
     k = torch.tensor(rows["k"].to_numpy(), dtype=torch.float32)
     work = torch.tensor(rows["action_work"].to_numpy(), dtype=torch.float32)
     ids = [task_index[t] for t in rows["task"]] if task_index else [0] * len(rows)
@@ -138,10 +145,16 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     task_index = {t: i for i, t in enumerate(tasks)} if shared else None
-    parts = {"train": [], "val": [], "test": [], "test_all": []}
+    parts = {"train": [], "val": [], "test": [], "test_all": [], "test_counterfactual": []}
     for task in tasks:
         task_data = rows[rows["task"] == task]
         split = split_episodes(task_data["episode"].to_numpy(), config, task)
+        if "counterfactual" in task_data.columns:
+            is_cf = task_data["counterfactual"].astype(bool)
+            counterfactual, task_data = task_data[is_cf], task_data[~is_cf]
+        else:
+            counterfactual = task_data.iloc[:0]
+        parts["test_counterfactual"].append(counterfactual[counterfactual["episode"].isin(split.test)])
         use = task_data
         if config.filtered:
             if "atypical" not in task_data.columns:
@@ -152,6 +165,8 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
         # Test on the typical key actions of held-out episodes (the same set for filtered and
         # unfiltered training, so the ablation compares like with like), and on all of them.
         typical = task_data[~task_data["atypical"]] if "atypical" in task_data.columns else task_data
+        if config.counterfactuals:
+            use = pd.concat([use, counterfactual])
         parts["train"].append(use[use["episode"].isin(split.train)])
         parts["val"].append(use[use["episode"].isin(split.val)])
         parts["test"].append(typical[typical["episode"].isin(split.test)])
@@ -200,6 +215,7 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
             "mae_J": test_mae,
             "rel_pct": 100.0 * test_mae / float(pick["test"][3].mean()),
             "mae_all_J": mae(model, pick["test_all"]),
+            "mae_counterfactual_J": mae(model, pick["test_counterfactual"]),  # NaN without counterfactuals
             "val_mae_J": mae(model, pick["val"]),
             "train_mae_J": mae(model, pick["train"]),
             "mean_work_J": float(pick["test"][3].mean()),

@@ -68,7 +68,8 @@ def test_behaviour_cloning_learns_object_relative_targets(trained):
     # push_buttons' targets are fixed offsets above a button: held-out scenes within 1 cm
     assert record["val_parts"]["position_error_m"] < 0.01
     # and the frame chosen for "above / press button i" is button i
-    frames = policy.frame_names
+    frames = policy.active_frame_names
+    assert "world" not in frames  # pruned: no button target is a fixed world point
     assert frames[int(policy.frame_predictions(_batch_at_k(policy, record, 0))["score"].argmax(-1)[0])] == "button0"
 
 

@@ -33,4 +33,8 @@ class ObjectFrameConfig(PolicyConfig):
     # Relaxed winner-take-all over frames: softmin temperature (loss units) and the share of
     # the loss every frame's head keeps, so that no head is starved before it is any good.
     temperature: float = 1.0
+    # After this many epochs, frames whose softmin weight is below prune_below on every training
+    # sample stop being computed (0: never prune).
+    prune_after_epochs: int = 30
+    prune_below: float = 0.05
     uniform_share: float = 0.05

@@ -188,6 +188,10 @@ class ObjectFramePolicy(KeyframePolicy):
         self.register_buffer("scalar_mean", torch.zeros(len(scalars)))
         self.register_buffer("scalar_std", torch.ones(len(scalars)))
         self.register_buffer("frame_eye", torch.eye(n_frames))
+        # Frames still computed: after a warm-up, frames that never place a training target
+        # well are dropped (stack_blocks offers 28, four distractors among them), which makes
+        # training and inference several times cheaper without changing what is chosen.
+        self.register_buffer("frame_active", torch.ones(n_frames, dtype=torch.bool))
 
     def _frame_name(self, frame: tuple[str, int, str, float]) -> str:
         kind, i, reference, symmetry = frame
@@ -235,8 +239,33 @@ class ObjectFramePolicy(KeyframePolicy):
                 yaws.append(root_yaw)
         return torch.stack(origins, dim=1), torch.stack(yaws, dim=1)
 
+    @property
+    def active_frame_names(self) -> list[str]:
+        return [n for n, a in zip(self.frame_names, self.frame_active.tolist(), strict=True) if a]
+
+    @torch.no_grad()
+    def prune_frames(self, batch: dict[str, torch.Tensor]) -> list[str]:
+        """Drop the frames whose softmin weight stays below ``prune_below`` on every sample of
+        ``batch`` (the training split); returns the names dropped."""
+        was_training = self.training
+        self.eval()
+        frames = self.frame_predictions(batch)
+        weights = torch.softmax(-self._per_frame_loss(frames, batch["action"]) / self.config.temperature, dim=-1)
+        useful = weights.max(dim=0).values >= self.config.prune_below
+        if not useful.any():
+            useful[weights.mean(0).argmax()] = True
+        active = self.frame_active.nonzero().squeeze(-1)
+        dropped = [self.frame_names[int(i)] for i in active[~useful]]
+        self.frame_active[active[~useful]] = False
+        self.train(was_training)
+        return dropped
+
+    def on_epoch_end(self, epoch: int, train: dict[str, torch.Tensor]) -> None:
+        if epoch + 1 == self.config.prune_after_epochs:
+            self.prune_frames(train)
+
     def _features(
-        self, batch: dict[str, torch.Tensor], origins: torch.Tensor, yaws: torch.Tensor
+        self, batch: dict[str, torch.Tensor], origins: torch.Tensor, yaws: torch.Tensor, active: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The scene as seen from every frame plus the context (B, F, in_dim), the context alone, and
         (training) which samples kept their scene (B, 1, 1)."""
@@ -273,16 +302,17 @@ class ObjectFramePolicy(KeyframePolicy):
             # target from (frame, k, variation) alone, which is what makes constant offsets exact.
             keep = torch.rand(b, 1, 1, device=scene.device) >= self.config.scene_dropout
             scene = scene * keep
-        context = self._context(batch, b, n_frames)
+        context = self._context(batch, b, active)
         return torch.cat([scene, context], dim=-1), context, keep
 
-    def _context(self, batch: dict[str, torch.Tensor], b: int, n_frames: int) -> torch.Tensor:
-        """Which frame, which key action, which variation: (B, F, n_frames + max_k + words)."""
+    def _context(self, batch: dict[str, torch.Tensor], b: int, active: torch.Tensor) -> torch.Tensor:
+        """Which frame, which key action, which variation: (B, F_active, n_frames + max_k + words)."""
+        n_frames = len(active)
         k = F.one_hot(batch["k"].long().clamp(0, self.config.max_key_actions - 1), self.config.max_key_actions)
         dtype = self.frame_eye.dtype
         return torch.cat(
             [
-                self.frame_eye.expand(b, n_frames, n_frames),
+                self.frame_eye[active].expand(b, n_frames, -1),
                 k[:, None].to(dtype).expand(b, n_frames, -1),
                 self._variation_features(batch["variation"].long())[:, None].expand(b, n_frames, -1),
             ],
@@ -296,10 +326,12 @@ class ObjectFramePolicy(KeyframePolicy):
 
     # ------------------------------------------------------------------ model
     def frame_predictions(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Every frame's prediction: position (B, F, 3) [m, world], rotation (B, F, 3, 3),
+        """Every active frame's prediction: position (B, F, 3) [m, world], rotation (B, F, 3, 3),
         gripper / collision logits and score (B, F), hidden features (B, F, H)."""
         origins, yaws = self._frames(batch)
-        inputs, context, keep = self._features(batch, origins, yaws)
+        active = self.frame_active.nonzero().squeeze(-1)
+        origins, yaws = origins[:, active], yaws[:, active]
+        inputs, context, keep = self._features(batch, origins, yaws, active)
         features = self.trunk(inputs)
         residual = self.head(features)
         if keep is not None:
