@@ -176,6 +176,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0, help="seed of the kill times")
     parser.add_argument("--workdir", default=None, help="default: a temporary directory, removed at the end")
+    parser.add_argument(
+        "--train-policy-args", default="--max-epochs 30", help="extra arguments of `eril train-policy` (quick)"
+    )
     args = parser.parse_args()
     rng = random.Random(args.seed)
     work = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="eril-fault-"))
@@ -192,7 +195,8 @@ def main() -> None:
         collection = {**faults, **compare_collections(work / "ref", rounds)}
 
         policy = work / "policy"
-        run(eril("train-policy", str(work / "ref"), "--out", str(policy), "--tasks", args.tasks, "--max-epochs", "30"))
+        run(eril("train-policy", str(work / "ref"), "--out", str(policy), "--tasks", args.tasks,
+                 *args.train_policy_args.split()))  # fmt: skip
         ev = ["evaluate", "--policy", str(policy), "--tasks", args.tasks, "--episodes", str(args.episodes)]
         ev += ["--workers", str(args.workers)]
         ref_eval_s = run(eril(*ev, "--out", str(work / "eval_ref")))
