@@ -146,8 +146,9 @@ def compare_evaluations(a: list[dict], b: list[dict], tasks: list[str] | None = 
             "n_both": sum(len(w) for w in work[task]),
             "paired_work": stats.paired_work(work, **bootstrap),
         }
-    # Work averages (paired and unpaired) cover the same tasks: those with a pair both solved.
-    work_tasks = [t for t in common if per_task[t]["paired_work"] is not None]
+    # Work averages (paired and unpaired) cover the same tasks: those with at least 2 episodes
+    # both solved (stats.MIN_EPISODES: one episode would enter every replicate unchanged).
+    work_tasks = [t for t in common if per_task[t]["n_both"] >= stats.MIN_EPISODES]
     average = {
         "n": sum(r["n"] for r in per_task.values()),
         "success_a": stats.success_average({t: seeds_of(t, success_of(0)) for t in common}, **bootstrap),
@@ -249,7 +250,11 @@ def summary_sentence(result: dict, name_a: str, name_b: str, names=None) -> str:
         left_out = [t for t in avg["tasks"] if t not in avg["work_tasks"]]
         parts.append(
             f"Work, paired over the {avg['n_both']} episodes both solved, averaged over {len(avg['work_tasks'])} tasks"
-            + (f" (left out, no episode both solved: {', '.join(names(t) for t in left_out)})" if left_out else "")
+            + (
+                f" (left out, fewer than 2 episodes both solved: {', '.join(names(t) for t in left_out)})"
+                if left_out
+                else ""
+            )
             + f": {stats.describe_difference(pw.diff_J, 'J')}, {stats.describe_difference(pw.diff_pct, '%')}."
         )
     parts.append("Intervals: 95 %.")

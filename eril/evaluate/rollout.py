@@ -200,7 +200,11 @@ def summarize(results: list[EpisodeResult]) -> dict:
     per_task = {task: _task_summary(rs) for task, rs in by_task.items()}
     worked = {t: s["avg_work_J"] for t, s in per_task.items() if s["avg_work_J"] is not None}
     success = stats.success_average({t: [r.success for r in rs] for t, rs in by_task.items()})
-    work = stats.task_average({t: [r.work_J for r in rs if r.success] for t, rs in by_task.items()})
+    # The work interval only where every task in the average has 2+ successes: a single episode
+    # would enter every bootstrap replicate unchanged and make the interval too narrow.
+    work = stats.task_average({t: [r.work_J for r in rs if r.success] for t, rs in by_task.items()}, min_n=1)
+    if any(per_task[t]["n_success"] < stats.MIN_EPISODES for t in worked):
+        work = None
     aggregated = {
         "pc_success": float(np.mean([s["pc_success"] for s in per_task.values()])) if per_task else None,
         "pc_success_ci": _ci(success),  # 95 %, bootstrap stratified by task
@@ -248,6 +252,8 @@ def markdown_table(summary: dict) -> str:
                 f"Work: mean over the {len(agg['avg_work_J_tasks'])} tasks with a success "
                 f"(left out: {', '.join(agg['tasks_without_success'])}). "
             )
+        if agg["avg_work_J"] is not None and agg.get("avg_work_J_ci") is None:
+            note += "The work average has no interval: a task in it has a single success. "
         lines.append(note + "Intervals: 95 %, Wilson per task, bootstrap otherwise.")
     return "\n".join(lines) + "\n"
 

@@ -227,13 +227,30 @@ def mean_interval(per_seed: Sequence, confidence: float = CONFIDENCE, **bootstra
     return Estimate(float(means[0, 0]), lo, hi, n, "bootstrap", (), len(data["task"]))
 
 
+MIN_EPISODES = 2  # a task enters a work average only with at least this many episodes
+
+
+def _enough(data: Mapping[str, list[np.ndarray]], min_n: int) -> dict[str, list[np.ndarray]]:
+    """The tasks with at least ``min_n`` episodes (pooled over seeds).
+
+    Why 2 for work: a task with one successful episode contributes a constant to every
+    bootstrap replicate, so an average over it would get an interval that is too narrow (one
+    +11 % episode moved a quick run's average by 1 % with an interval of +-0.1 %)."""
+    return {t: v for t, v in data.items() if sum(len(s) for s in v) >= max(1, min_n)}
+
+
 def task_average(
-    data: Mapping[str, Sequence], confidence: float = CONFIDENCE, scale: float = 1.0, **bootstrap
+    data: Mapping[str, Sequence],
+    confidence: float = CONFIDENCE,
+    scale: float = 1.0,
+    min_n: int = MIN_EPISODES,
+    **bootstrap,
 ) -> Estimate | None:
     """Unweighted mean over tasks of per-task means (x ``scale``, 100 for booleans -> %), with a
-    task-stratified (and, with several seeds, hierarchical) bootstrap interval. Tasks without
-    any episode are left out; ``Estimate.tasks`` says which tasks the average covers."""
-    data = {t: v for t, v in _normalise(data).items() if sum(len(s) for s in v)}
+    task-stratified (and, with several seeds, hierarchical) bootstrap interval. Tasks with
+    fewer than ``min_n`` episodes are left out; ``Estimate.tasks`` says which tasks the average
+    covers."""
+    data = _enough(_normalise(data), min_n)
     if not data:
         return None
     means, counts = _pooled(data)
@@ -253,7 +270,7 @@ def success_average(data: Mapping[str, Sequence], confidence: float = CONFIDENCE
     interval at the average's effective sample size ``T^2 / sum_t 1/n_t`` (the n at which one
     binomial rate has the variance of a mean of T rates). The percentile bootstrap alone
     collapses to [0, 0] when no task ever succeeds; Wilson does not."""
-    boot = task_average(data, confidence, scale=100.0, **bootstrap)
+    boot = task_average(data, confidence, scale=100.0, min_n=1, **bootstrap)
     if boot is None:
         return None
     n_t = [sum(len(s) for s in _as_seed_list(data[t])) for t in boot.tasks]
@@ -286,14 +303,18 @@ class PairedWork:
         }
 
 
-def paired_work(data: Mapping[str, Sequence], confidence: float = CONFIDENCE, **bootstrap) -> PairedWork | None:
+def paired_work(
+    data: Mapping[str, Sequence], confidence: float = CONFIDENCE, min_n: int = MIN_EPISODES, **bootstrap
+) -> PairedWork | None:
     """Paired work difference B - A, per task or averaged over the tasks given.
 
     ``data``: task -> per training seed an (n, 2) array ``[work_A, work_B]`` of the episodes
     both succeeded. One task: the mean of the differences. Several: the unweighted mean over
     tasks of the per-task mean differences; relative: the task-averaged work of B over that of
-    A. Tasks without a pair are left out (``diff_J.tasks`` lists the tasks covered)."""
-    data = {t: v for t, v in _normalise(data).items() if sum(len(s) for s in v)}
+    A. An average leaves out tasks with fewer than ``min_n`` pairs; one task keeps even a single
+    pair, without an interval (``diff_J.tasks`` lists the tasks covered)."""
+    data = _normalise(data)
+    data = _enough(data, min_n if len(data) > 1 else 1)
     if not data:
         return None
     means, counts = _pooled(data)

@@ -234,7 +234,7 @@ def table2_main(ctx: ReportContext) -> str:
         )
     rows.append(
         [
-            f"Average ({len(ctx.tasks)} tasks; work: tasks with a success)",
+            f"Average ({len(ctx.tasks)} tasks; work: tasks with 2+ successes)",
             cell(base["success"]),
             cell(ctrl["success"]) if ctrl else "-",
             cell(ours["success"]),
@@ -281,7 +281,7 @@ def table2_main(ctx: ReportContext) -> str:
         f"{name}: {_tasks_text(f['work'].tasks) if f and f['work'] else 'none'}"
         for name, f in (("baseline", base), ("lambda = 0", ctrl), (f"lambda = {lam}", ours))
     ]
-    notes.append("Unpaired work averages cover the tasks with a success: " + "; ".join(covered) + ".")
+    notes.append("Unpaired work averages cover the tasks with 2+ successes: " + "; ".join(covered) + ".")
     if ours["per_seed_success"] and len(ours["per_seed_success"]) > 1:
         notes.append(_per_seed_sentence({"baseline": base, "lambda = 0": ctrl, f"lambda = {lam}": ours}))
     ctx.summary["table2"] = {
@@ -440,7 +440,7 @@ def lambda_table(ctx: ReportContext) -> str:
     _plot_lambda(ctx.report / "lambda_sensitivity.png", points, ctx.quick)
     note = (
         f"Success averages cover {len(ctx.tasks)} tasks; work averages the tasks where the policy succeeded at "
-        "least once (they differ between rows: compare rows with the paired columns)."
+        "least twice (they differ between rows: compare rows with the paired columns)."
     )
     return md + "\n" + note + "\n\n![lambda sensitivity](lambda_sensitivity.png)\n"
 

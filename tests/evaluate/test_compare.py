@@ -73,9 +73,24 @@ def test_no_effect_is_said_plainly_and_tasks_without_common_success_are_named():
     assert result["per_task"]["never"]["paired_work"] is None and result["per_task"]["never"]["work_a"] is None
     assert result["average"]["paired_work"].diff_J.includes(0.0)
     text = markdown(result)
-    assert "interval includes 0" in text and "left out, no episode both solved: never" in text
+    assert "interval includes 0" in text and "left out, fewer than 2 episodes both solved: never" in text
     never = [line for line in text.splitlines() if line.startswith("| never |")][0]
     assert "0.0 [0.0, 43.4]" in never  # success 0 with its interval, no work figure
+
+
+def test_a_task_with_a_single_pair_stays_out_of_the_average():
+    rng = np.random.default_rng(3)
+    works = scene_works(30, rng)
+    a = info([record("t", e, e, True, works[e]) for e in range(30)] + [record("once", 0, 77, True, 100.0)])
+    b = info(
+        [record("t", e, e, True, works[e] + rng.normal(0, 1)) for e in range(30)] + [record("once", 0, 77, True, 130.0)]
+    )
+    result = compare_evaluations([a], [b])
+    once = result["per_task"]["once"]["paired_work"]
+    assert once.diff_pct.value == pytest.approx(30.0) and "no interval" in once.diff_pct.fmt()
+    avg = result["average"]
+    assert avg["work_tasks"] == ["t"] and avg["paired_work"].diff_J.tasks == ("t",)
+    assert avg["work_a"].tasks == ("t",) and abs(avg["paired_work"].diff_pct.value) < 2  # the +30 % pair stays out
 
 
 def test_episodes_are_matched_by_scene_not_by_position():

@@ -103,7 +103,7 @@ def test_several_training_seeds_widen_the_interval():
     same = stats.success_rate([np.arange(100) < 50] * 3)
     assert same.lo == pytest.approx(pooled.lo, abs=1.0) and same.hi == pytest.approx(pooled.hi, abs=1.0)
     with pytest.raises(stats.StatsError, match="same number of training seeds"):
-        stats.task_average({"a": [[1.0], [2.0]], "b": [[1.0]]})
+        stats.task_average({"a": [[1.0, 2.0], [2.0, 3.0]], "b": [[1.0, 2.0]]})
 
 
 def test_intervals_are_reproducible():
