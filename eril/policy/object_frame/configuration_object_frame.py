@@ -32,6 +32,9 @@ class ObjectFrameConfig(PolicyConfig):
     offset_scale: float = 0.1  # m: the network's offsets are in units of this
     # Relaxed winner-take-all over frames: softmin temperature (loss units) and the share of
     # the loss every frame's head keeps, so that no head is starved before it is any good.
+    # Which samples teach the frame choice: "all", or "dropped" (only those whose scene was
+    # dropped, so that no head can have fitted a training scene).
+    score_from: str = "all"
     temperature: float = 1.0
     # After this many epochs, frames whose softmin weight is below prune_below on every training
     # sample stop being computed (0: never prune).

@@ -137,21 +137,30 @@ class ObjectFramePolicy(KeyframePolicy):
         self.register_buffer("point_index", torch.tensor([points[n] for n in points], dtype=torch.long).reshape(-1, 3))
         self.register_buffer("scalar_index", torch.tensor(scalars, dtype=torch.long))
         self.root = self.pose_names.index("task_root") if "task_root" in self.pose_names else -1
-        # Candidate frames: (kind, entity index, reference, symmetry).
-        frames: list[tuple[str, int, str, float]] = [("world", -1, "", 0.0), ("tcp", -1, "", 0.0)]
+        # Candidate frames: (kind, entity index, reference, symmetry, full). Yaw-only frames
+        # (upright) suit objects standing on the table; "full" frames turn with the object's or
+        # the TCP's whole orientation ("5 cm further along the gripper's approach", "the neck of a
+        # lying bottle").
+        frames: list[tuple[str, int, str, float, bool]] = [
+            ("world", -1, "", 0.0, False),
+            ("tcp", -1, "", 0.0, False),
+            ("tcp", -1, "", 0.0, True),
+        ]
         for i, name in enumerate(self.pose_names):
-            frames.append(("pose", i, "", 0.0))
+            frames.append(("pose", i, "", 0.0, False))
             symmetry = config.symmetries.get(name)
             if symmetry is not None and (symmetry == 0.0 or symmetry < TWO_PI - 1e-6):
-                frames.append(("pose", i, "tcp", float(symmetry)))
+                frames.append(("pose", i, "tcp", float(symmetry), False))
                 if self.root >= 0 and i != self.root:
-                    frames.append(("pose", i, "root", float(symmetry)))
+                    frames.append(("pose", i, "root", float(symmetry), False))
+            elif i != self.root:
+                frames.append(("pose", i, "", 0.0, True))
         for i in range(len(self.point_names)):
-            frames.append(("point", i, "", 0.0))
+            frames.append(("point", i, "", 0.0, False))
         self.frames = frames
         self.frame_names = [self._frame_name(f) for f in frames]
         n_frames = len(frames)
-        per_pose, per_point = 5, 3  # xyz in the frame + cos/sin of the relative yaw; xyz
+        per_pose, per_point = 9, 3  # xyz in the frame + two columns of the relative rotation; xyz
         in_dim = (
             3 + 6 + 3 + 7  # TCP position and rotation, the robot base in the frame; arm angles
             + per_pose * len(self.pose_names) + per_point * len(self.point_names) + len(scalars)
@@ -193,12 +202,15 @@ class ObjectFramePolicy(KeyframePolicy):
         # training and inference several times cheaper without changing what is chosen.
         self.register_buffer("frame_active", torch.ones(n_frames, dtype=torch.bool))
 
-    def _frame_name(self, frame: tuple[str, int, str, float]) -> str:
-        kind, i, reference, symmetry = frame
+    def _frame_name(self, frame: tuple[str, int, str, float, bool]) -> str:
+        kind, i, reference, symmetry, full = frame
         if kind in ("world", "tcp"):
-            return kind
-        name = self.pose_names[i] if kind == "pose" else self.point_names[i]
-        return name if not reference else f"{name}@{reference}-yaw(mod {math.degrees(symmetry):.0f} deg)"
+            name = kind
+        else:
+            name = self.pose_names[i] if kind == "pose" else self.point_names[i]
+        if reference:
+            return f"{name}@{reference}-yaw(mod {math.degrees(symmetry):.0f} deg)"
+        return f"{name}(full)" if full else name
 
     @torch.no_grad()
     def fit_normalization(self, batch: dict[str, torch.Tensor]) -> None:
@@ -210,34 +222,39 @@ class ObjectFramePolicy(KeyframePolicy):
 
     # ------------------------------------------------------------------ frames
     def _frames(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Origins (B, F, 3) [m] and yaws (B, F) [rad] of the candidate frames."""
+        """Origins (B, F, 3) [m] and rotations (B, F, 3, 3) (frame -> world) of the candidate frames."""
         robot, task = batch["robot_state"], batch["task_state"]
         b = robot.shape[0]
         tcp_pos = robot[:, 14:17]
         tcp_quat = robot[:, 17:21]  # xyzw
+        tcp_rot = quat_xyzw_to_matrix(tcp_quat)
         tcp_yaw = quat_wxyz_yaw(torch.cat([tcp_quat[:, 3:4], tcp_quat[:, :3]], dim=-1))
         pose = task[:, self.pose_index] if len(self.pose_index) else task.new_zeros(b, 0, 7)
         body_pos, body_yaw = pose[..., 0:3], quat_wxyz_yaw(pose[..., 3:7])
+        body_quat_xyzw = torch.cat([pose[..., 4:7], pose[..., 3:4]], dim=-1)
         root_yaw = body_yaw[:, self.root] if self.root >= 0 else torch.zeros_like(tcp_yaw)
         point_pos = task[:, self.point_index] if len(self.point_index) else task.new_zeros(b, 0, 3)
-        origins, yaws = [], []
-        for kind, i, reference, symmetry in self.frames:
+        origins, rotations = [], []
+        for kind, i, reference, symmetry, full in self.frames:
             if kind == "world":
                 origins.append(torch.zeros_like(tcp_pos))
-                yaws.append(torch.zeros_like(tcp_yaw))
+                rotations.append(yaw_matrix(torch.zeros_like(tcp_yaw)))
             elif kind == "tcp":
                 origins.append(tcp_pos)
-                yaws.append(tcp_yaw)
+                rotations.append(tcp_rot if full else yaw_matrix(tcp_yaw))
             elif kind == "pose":
                 origins.append(body_pos[:, i])
-                if reference:
-                    yaws.append(near_yaw(body_yaw[:, i], tcp_yaw if reference == "tcp" else root_yaw, symmetry))
+                if full:
+                    rotations.append(quat_xyzw_to_matrix(body_quat_xyzw[:, i]))
+                elif reference:
+                    ref = tcp_yaw if reference == "tcp" else root_yaw
+                    rotations.append(yaw_matrix(near_yaw(body_yaw[:, i], ref, symmetry)))
                 else:
-                    yaws.append(body_yaw[:, i])
+                    rotations.append(yaw_matrix(body_yaw[:, i]))
             else:
                 origins.append(point_pos[:, i])
-                yaws.append(root_yaw)
-        return torch.stack(origins, dim=1), torch.stack(yaws, dim=1)
+                rotations.append(yaw_matrix(root_yaw))
+        return torch.stack(origins, dim=1), torch.stack(rotations, dim=1)
 
     @property
     def active_frame_names(self) -> list[str]:
@@ -265,13 +282,13 @@ class ObjectFramePolicy(KeyframePolicy):
             self.prune_frames(train)
 
     def _features(
-        self, batch: dict[str, torch.Tensor], origins: torch.Tensor, yaws: torch.Tensor, active: torch.Tensor
+        self, batch: dict[str, torch.Tensor], origins: torch.Tensor, rotations: torch.Tensor, active: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The scene as seen from every frame plus the context (B, F, in_dim), the context alone, and
         (training) which samples kept their scene (B, 1, 1)."""
         robot, task = batch["robot_state"], batch["task_state"]
-        b, n_frames = yaws.shape
-        rot_t = yaw_matrix(yaws).transpose(-1, -2)  # world -> frame
+        b, n_frames = rotations.shape[:2]
+        rot_t = rotations.transpose(-1, -2)  # world -> frame
 
         def in_frame(points: torch.Tensor) -> torch.Tensor:  # (B, N, 3) world -> (B, F, N, 3) frame
             rel = points[:, None, :, :] - origins[:, :, None, :]
@@ -288,8 +305,9 @@ class ObjectFramePolicy(KeyframePolicy):
         if len(self.pose_index):
             pose = task[:, self.pose_index]
             pos_in = in_frame(pose[..., 0:3]) / self.config.offset_scale
-            rel_yaw = quat_wxyz_yaw(pose[..., 3:7])[:, None, :] - yaws[:, :, None]
-            parts += [pos_in.flatten(2), torch.cos(rel_yaw), torch.sin(rel_yaw)]
+            body_rot = quat_xyzw_to_matrix(torch.cat([pose[..., 4:7], pose[..., 3:4]], dim=-1))
+            rel_rot = torch.einsum("bfij,bnjk->bfnik", rot_t, body_rot)[..., 0:2]
+            parts += [pos_in.flatten(2), rel_rot.flatten(2)]
         if len(self.point_index):
             parts.append(in_frame(task[:, self.point_index]).flatten(2) / self.config.offset_scale)
         if len(self.scalar_index):
@@ -328,16 +346,15 @@ class ObjectFramePolicy(KeyframePolicy):
     def frame_predictions(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Every active frame's prediction: position (B, F, 3) [m, world], rotation (B, F, 3, 3),
         gripper / collision logits and score (B, F), hidden features (B, F, H)."""
-        origins, yaws = self._frames(batch)
+        origins, rot = self._frames(batch)
         active = self.frame_active.nonzero().squeeze(-1)
-        origins, yaws = origins[:, active], yaws[:, active]
-        inputs, context, keep = self._features(batch, origins, yaws, active)
+        origins, rot = origins[:, active], rot[:, active]
+        inputs, context, keep = self._features(batch, origins, rot, active)
         features = self.trunk(inputs)
         residual = self.head(features)
         if keep is not None:
             residual = residual * keep
         out = self.base_net(context) + residual
-        rot = yaw_matrix(yaws)
         position = origins + torch.einsum("bfij,bfj->bfi", rot, out[..., 0:3] * self.config.offset_scale)
         rotation = rot @ rotation_6d_to_matrix(out[..., 3:9] + features.new_tensor([1, 0, 0, 0, 1, 0]))
         return {
@@ -393,7 +410,7 @@ class ObjectFramePolicy(KeyframePolicy):
         # fitted a training scene, so the best frame is the one whose constant offset is right.
         ce = -(weights * F.log_softmax(frames["score"], dim=-1)).sum(-1)
         kept = frames.get("scene_kept")
-        if kept is not None and bool((~kept).any()):
+        if kept is not None and self.config.score_from == "dropped" and bool((~kept).any()):
             ce = ce[~kept.reshape(-1)]
         score = ce.mean()
         # An L1 price on the scene-dependent residual of the chosen frames: the scene may move a
