@@ -44,9 +44,20 @@ demos x 12 tasks with 2 counterfactuals per key action, machine loaded to 3-4x i
 322 CPU s against about 72 s for the demos alone, i.e. about 0.5 CPU s per counterfactual per
 demo. The full run therefore takes ``counterfactuals`` = 4 (1200 demos x 4 x 0.5 s = 40 CPU
 min, about 20 min on 2 cores; 8 would double it and break the budget), the quick run 1.
+Training, measured on stack_blocks (the largest task, 17 key actions per demo) with 50 demos:
+filtered predictor 10 CPU s, behaviour cloning 28 CPU s, one fine-tuning 8 (fixed) to 11
+(projected) CPU s. At 100 demos (about twice that) one task needs 3 predictors x 20 + 3 BC
+seeds x 55 + 3 data-efficiency BCs (~50) + 21 fine-tunings x 20, about 700 CPU s, and less
+for the smaller tasks: about 12 x 450 CPU s = 45 min on 2 cores. Full-run estimate on a
+free 2-core machine: collection ~25 min + training ~45 min + evaluation ~40 min (90 %
+success) = about 1 h 50 min; with a weaker baseline the evaluation grows (see above).
+
 Quick run: 1 training seed, 4 episodes x 12 tasks per main variant,
 2 for the sweep and ablations, the data-efficiency points 10 and 20 demos at 2 episodes: 384
-episodes, 2-5 min; its figures are a smoke test, and the report says so.
+episodes. Measured: 20.3 min wall on this machine while other jobs held it at 3-4x its
+cores (the run got 0.7 of one core); 858 CPU s in all (collection 489 s, training 569 s,
+evaluation 151 s wall, 143 episodes/min even so), i.e. about 7-8 min on 2 free cores. Its
+figures are a smoke test, and the report says so.
 """
 
 from __future__ import annotations
