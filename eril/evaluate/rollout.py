@@ -286,6 +286,28 @@ def _worker_init() -> None:
     torch.set_num_threads(1)  # one rollout per process; threads would only contend
 
 
+def check_checkpoint_inputs(directory: Path, meta: dict, task: str) -> None:
+    """Refuse a checkpoint made for another task, or trained on a task state whose entries are
+    not the ones this eril's environment observes (a dataset collected before a task's state
+    changed): its rollouts would read shifted inputs and report a wrong success rate, rc 0."""
+    trained_for = meta.get("task")
+    if trained_for is not None and trained_for != task:
+        raise EvaluationError(f"{directory} holds a policy trained for {trained_for!r}, not {task!r}")
+    names = (meta.get("policy") or {}).get("task_state_names") or meta.get("task_state_names")
+    if names is None:
+        return  # older checkpoints did not record them
+    observed = task_class(task)().low_dim_names()
+    if list(names) != list(observed):
+        diff = next(
+            (i for i, (a, b) in enumerate(zip(names, observed, strict=False)) if a != b), min(len(names), len(observed))
+        )
+        raise EvaluationError(
+            f"{directory} was trained on a {len(names)}-entry task state, but {task} now observes {len(observed)} "
+            f"entries (first difference at entry {diff}: {names[diff] if diff < len(names) else None!r} vs "
+            f"{observed[diff] if diff < len(observed) else None!r}); re-collect the dataset with this eril and retrain"
+        )
+
+
 class UnitJob(NamedTuple):
     """One work unit: episodes [start, end) of one task, rolled out by one worker."""
 
@@ -391,7 +413,8 @@ def evaluate(
             f"model.safetensors); train them first with `eril train-policy`"
         )
     for task in tasks:
-        load_policy(policy_dir / task)  # a corrupt or incompatible checkpoint fails now, not in a worker
+        # a corrupt or incompatible checkpoint fails now, not in a worker
+        check_checkpoint_inputs(policy_dir / task, load_policy(policy_dir / task)[1], task)
     run_seed = seed + REPEAT_STRIDE * repeat
     settings = {t: {"seed": run_seed, "checkpoint_sha256": checkpoint_digest(policy_dir / t)} for t in tasks}
     root = Path(out) if out is not None else None

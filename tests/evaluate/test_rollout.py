@@ -294,6 +294,24 @@ def test_bad_tasks_and_checkpoints_give_clear_errors(policy_dir, tmp_path):
         evaluate(policy_dir, [TASK], episodes=0)
 
 
+def test_checkpoints_for_another_task_or_another_state_layout_are_refused(policy_dir, tmp_path, monkeypatch):
+    import shutil
+
+    swapped = tmp_path / "swapped"
+    shutil.copytree(policy_dir / TASK, swapped / "turn_tap")
+    with pytest.raises(EvaluationError, match="trained for 'push_buttons', not 'turn_tap'"):
+        evaluate(swapped, ["turn_tap"], episodes=1)
+    # a checkpoint trained on a dataset collected before the task's state changed (as
+    # /work/data/d50 was): the environment now observes other entries than the policy learnt
+    from eril.tasks.registry import task_class
+
+    cls = task_class(TASK)
+    now = cls().low_dim_names()
+    monkeypatch.setattr(cls, "low_dim_names", lambda self: [n for n in now if not n.startswith("task_root.")])
+    with pytest.raises(EvaluationError, match=r"trained on a \d+-entry task state.*re-collect the dataset"):
+        evaluate(policy_dir, [TASK], episodes=1)
+
+
 def test_cli_evaluates_and_records_videos(policy_dir, tmp_path, capsys):
     from eril.cli import main
 
