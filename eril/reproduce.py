@@ -31,7 +31,8 @@ behaviour-cloned state-MLP baseline trained on /work/data/d50, 10 episodes x 12 
 episodes in 86.6 s = 83 episodes/min. Per worker a successful episode took 0.17-0.7 s (0.35 s
 typical), a failed one 1.0-2.5 s (it runs to 25 key actions or to an invalid action), so the
 rate depends on the policy: 30 % success gives ~85 episodes/min, 90 % success (the new
-baseline's target) ~240/min.
+baseline's target) ~240/min. The quick run's evaluation stage with the object-frame baseline
+(20 demos, 46 % success) measured 143 episodes/min (360 episodes in 151 s, machine loaded).
 
 Full run: 6 main variants x 3 seeds x 34 x 12 = 7,344 episodes, the sweep (4 more lambdas)
 and 2 ablations x 20 x 12 = 1,440, data efficiency (10, 25, 50 demos; 100 is the baseline's
@@ -50,7 +51,9 @@ filtered predictor 10 CPU s, behaviour cloning 28 CPU s, one fine-tuning 8 (fixe
 seeds x 55 + 3 data-efficiency BCs (~50) + 21 fine-tunings x 20, about 700 CPU s, and less
 for the smaller tasks: about 12 x 450 CPU s = 45 min on 2 cores. Full-run estimate on a
 free 2-core machine: collection ~25 min + training ~45 min + evaluation ~40 min (90 %
-success) = about 1 h 50 min; with a weaker baseline the evaluation grows (see above).
+success) = about 1 h 50 min. At the 143 episodes/min measured with a 46 % baseline the
+evaluation takes ~66 min and the run ~2 h 15 min: then lower ``eval_episodes`` (26 x 3
+seeds = 78 per task saves ~12 min) or ``counterfactuals`` (2 saves ~10 min).
 
 Quick run: 1 training seed, 4 episodes x 12 tasks per main variant,
 2 for the sweep and ablations, the data-efficiency points 10 and 20 demos at 2 episodes: 384
