@@ -208,7 +208,7 @@ def finetune_policy(
             optimizer.step()
             scheduler.step()
             if use_energy and config.formulation == "constrained":
-                mu = max(0.0, mu + config.dual_lr * (float(task_loss) - budget))
+                mu = max(0.0, mu + config.dual_lr * (float(task_loss.detach()) - budget))
             running += float(value.detach()) * batch["action"].shape[0]
         v_total, v_task, v_energy = validate()
         history["train_total"].append(running / n)
