@@ -52,7 +52,7 @@ def test_reproduce_end_to_end(tmp_path):
         side_episodes=2,
         lambdas=[10.0],
         formulations=["fixed", "projected"] if formulations_available() else ["fixed"],
-        counterfactuals=0,
+        counterfactuals=1,  # as the quick and full runs collect them
         data_efficiency=[4, 8],
         data_efficiency_episodes=2,
         workers=1,
