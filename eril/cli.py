@@ -163,7 +163,12 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
 
     tasks = parse_task_list(args.tasks) if args.tasks else None
     config = FinetuneConfig(
-        lam=args.lam, formulation=args.formulation, budget=args.budget, max_epochs=args.max_epochs, seed=args.seed
+        lam=args.lam,
+        formulation=args.formulation,
+        budget=args.budget,
+        energy_on=args.energy_on,
+        max_epochs=args.max_epochs,
+        seed=args.seed,
     )
     predictor_dir = Path(args.predictor) / ("unfiltered" if args.unfiltered_predictor else "filtered")
     print(finetune_policies(args.dataset, args.policy, predictor_dir, args.out, tasks, config, args.overwrite))
@@ -394,6 +399,12 @@ def build_parser() -> argparse.ArgumentParser:
         "with L_task within --budget of the pretrained policy's (see eril/finetune/finetune.py)",
     )
     ft.add_argument("--budget", type=float, default=0.5, help="constrained: allowed relative increase of L_task")
+    ft.add_argument(
+        "--energy-on",
+        default="all",
+        choices=["all", "free_space"],
+        help="key actions the energy term acts on: all (the paper), or free_space (not grasps/presses/drags)",
+    )
     ft.set_defaults(func=_cmd_finetune)
     ev = sub.add_parser("evaluate", help="roll out policies (one per task) on fresh seeds: success and work")
     ev.add_argument("--policy", required=True, help="directory with one policy checkpoint per task")

@@ -34,7 +34,7 @@ from pytorch_optimizer import Lamb
 
 from eril.early_stopping import EarlyStopping
 from eril.errors import ErilError
-from eril.finetune.energy import energy_loss, predicted_work
+from eril.finetune.energy import predicted_work
 from eril.policy.base import KeyframePolicy
 from eril.policy.data import expert_rows, index_batch, policy_batch
 from eril.policy.train import split_train_val
@@ -61,10 +61,17 @@ class FinetuneConfig:
     # Imitation loss weight of rotation during fine-tuning: a 5 deg error costs as much as 1 cm
     # (see StateMLPPolicy). None keeps the policy's own.
     rotation_scale_deg: float | None = 5.0
+    # Which key actions the energy term acts on: "all" (the paper), or "free_space": only those
+    # whose expert action checks collisions (RLBench marks grasps, presses, drags and other
+    # contact moves ignore_collisions). Measured: a 1-3 mm shift of a grasp or a drag, which the
+    # term buys for ~1 % of predicted work, took reach_and_drag from 98 % to 0 % success.
+    energy_on: str = "all"
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.lam) or self.lam < 0:
             raise ErilError(f"lambda must be a finite number >= 0, got {self.lam}")
+        if self.energy_on not in ("all", "free_space"):
+            raise ErilError(f"energy_on must be 'all' or 'free_space', got {self.energy_on!r}")
         if self.formulation not in FORMULATIONS:
             raise ErilError(f"unknown fine-tuning formulation {self.formulation!r}; choose from {list(FORMULATIONS)}")
         if not math.isfinite(self.budget) or self.budget < 0:
@@ -100,11 +107,16 @@ class _Objective:
             self.lo, self.hi = work_range_per_k(rows, max_k)
 
     def __call__(self, output, batch) -> torch.Tensor:
-        if self.config.formulation != "per_waypoint":
-            return energy_loss(self.predictor, output, batch)
-        k = batch["k"].long().clamp(0, len(self.lo) - 1)
-        lo, hi = self.lo[k], self.hi[k]
-        return ((predicted_work(self.predictor, output, batch) - lo) / (hi - lo).clamp_min(1e-3)).mean()
+        if self.config.formulation == "per_waypoint":
+            k = batch["k"].long().clamp(0, len(self.lo) - 1)
+            lo, hi = self.lo[k], self.hi[k]
+            per_sample = (predicted_work(self.predictor, output, batch) - lo) / (hi - lo).clamp_min(1e-3)
+        else:
+            per_sample = self.predictor.normalized_energy(predicted_work(self.predictor, output, batch))
+        if self.config.energy_on == "free_space":
+            # Averaged over the batch, so that lambda keeps its meaning; contact moves weigh 0.
+            per_sample = per_sample * (batch["action"][:, 8] < 0.5).to(per_sample.dtype)
+        return per_sample.mean()
 
 
 def finetune_policy(

@@ -22,22 +22,16 @@ class ObjectFrameConfig(PolicyConfig):
     # Yaw symmetry of a body (rad) -> its frame is also offered canonicalised (the equivalent yaw
     # nearest the TCP's and the task root's): pi / 2 for a cube, 0 for a body of revolution.
     symmetries: dict[str, float] = field(default_factory=dict)
-    # Dropout on the scene features (how the other objects and the arm look from the frame):
-    # the offset in the right frame is mostly a constant of (frame, k, variation), and a few
-    # dozen demos would otherwise teach the MLP spurious dependences on where other things are.
-    scene_dropout: float = 0.5
+    residual_bound: float = 0.5  # the scene's correction stays within this (offset units: 5 cm; 6-D rotation)
     residual_penalty: float = 1.0  # L1 weight on the scene-dependent part of the offsets (units: 0.1 m)
     position_scale: float = 0.01  # m: a position error this large costs 1
     rotation_scale_deg: float = 5.0  # deg: a rotation error this large costs 1 (RVT-2's bins)
     offset_scale: float = 0.1  # m: the network's offsets are in units of this
     # Relaxed winner-take-all over frames: softmin temperature (loss units) and the share of
     # the loss every frame's head keeps, so that no head is starved before it is any good.
-    # Which samples teach the frame choice: "all", or "dropped" (only those whose scene was
-    # dropped, so that no head can have fitted a training scene).
-    score_from: str = "all"
     temperature: float = 1.0
-    # After this many epochs, frames whose softmin weight is below prune_below on every training
-    # sample stop being computed (0: never prune).
-    prune_after_epochs: int = 30
-    prune_below: float = 0.05
-    uniform_share: float = 0.05
+    # After this many epochs, frames that place no training sample within the prune_above loss
+    # (400 = 20 cm at 1 cm per unit) stop being computed (0: never prune).
+    prune_after_epochs: int = 80
+    prune_above: float = 400.0
+    uniform_share: float = 0.2

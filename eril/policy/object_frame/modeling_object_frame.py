@@ -262,15 +262,17 @@ class ObjectFramePolicy(KeyframePolicy):
 
     @torch.no_grad()
     def prune_frames(self, batch: dict[str, torch.Tensor]) -> list[str]:
-        """Drop the frames whose softmin weight stays below ``prune_below`` on every sample of
-        ``batch`` (the training split); returns the names dropped."""
+        """Drop the frames that place no sample of ``batch`` (the training split) within the
+        ``prune_above`` loss (20 cm at the default): such a frame is hopeless, not merely late
+        (a softmin criterion would also drop exact frames that have not been learned yet).
+        Returns the names dropped."""
         was_training = self.training
         self.eval()
         frames = self.frame_predictions(batch)
-        weights = torch.softmax(-self._per_frame_loss(frames, batch["action"]) / self.config.temperature, dim=-1)
-        useful = weights.max(dim=0).values >= self.config.prune_below
+        loss = self._per_frame_loss(frames, batch["action"])
+        useful = loss.min(dim=0).values <= self.config.prune_above
         if not useful.any():
-            useful[weights.mean(0).argmax()] = True
+            useful[loss.mean(0).argmin()] = True
         active = self.frame_active.nonzero().squeeze(-1)
         dropped = [self.frame_names[int(i)] for i in active[~useful]]
         self.frame_active[active[~useful]] = False
@@ -283,9 +285,8 @@ class ObjectFramePolicy(KeyframePolicy):
 
     def _features(
         self, batch: dict[str, torch.Tensor], origins: torch.Tensor, rotations: torch.Tensor, active: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """The scene as seen from every frame plus the context (B, F, in_dim), the context alone, and
-        (training) which samples kept their scene (B, 1, 1)."""
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The scene as seen from every frame plus the context (B, F, in_dim), and the context alone."""
         robot, task = batch["robot_state"], batch["task_state"]
         b, n_frames = rotations.shape[:2]
         rot_t = rotations.transpose(-1, -2)  # world -> frame
@@ -314,14 +315,8 @@ class ObjectFramePolicy(KeyframePolicy):
             scalars = (task[:, self.scalar_index] - self.scalar_mean) / self.scalar_std
             parts.append(scalars[:, None].expand(b, n_frames, -1))
         scene = torch.cat(parts, dim=-1)
-        keep = None
-        if self.training and self.config.scene_dropout > 0:
-            # Dropout of the whole scene, per sample: part of the time the heads must place the
-            # target from (frame, k, variation) alone, which is what makes constant offsets exact.
-            keep = torch.rand(b, 1, 1, device=scene.device) >= self.config.scene_dropout
-            scene = scene * keep
         context = self._context(batch, b, active)
-        return torch.cat([scene, context], dim=-1), context, keep
+        return torch.cat([scene, context], dim=-1), context
 
     def _context(self, batch: dict[str, torch.Tensor], b: int, active: torch.Tensor) -> torch.Tensor:
         """Which frame, which key action, which variation: (B, F_active, n_frames + max_k + words)."""
@@ -349,14 +344,23 @@ class ObjectFramePolicy(KeyframePolicy):
         origins, rot = self._frames(batch)
         active = self.frame_active.nonzero().squeeze(-1)
         origins, rot = origins[:, active], rot[:, active]
-        inputs, context, keep = self._features(batch, origins, rot, active)
+        inputs, context = self._features(batch, origins, rot, active)
         features = self.trunk(inputs)
-        residual = self.head(features)
-        if keep is not None:
-            residual = residual * keep
-        out = self.base_net(context) + residual
-        position = origins + torch.einsum("bfij,bfj->bfi", rot, out[..., 0:3] * self.config.offset_scale)
-        rotation = rot @ rotation_6d_to_matrix(out[..., 3:9] + features.new_tensor([1, 0, 0, 0, 1, 0]))
+        raw = self.head(features)
+        # The scene's correction is bounded (offset and rotation, not the flag logits): off the
+        # demonstrations' states an unbounded MLP extrapolates by tens of centimetres.
+        bound = self.config.residual_bound
+        residual = torch.cat([bound * torch.tanh(raw[..., 0:9] / bound), raw[..., 9:]], dim=-1)
+        base = self.base_net(context)
+
+        def place(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            position = origins + torch.einsum("bfij,bfj->bfi", rot, out[..., 0:3] * self.config.offset_scale)
+            rotation = rot @ rotation_6d_to_matrix(out[..., 3:9] + out.new_tensor([1, 0, 0, 0, 1, 0]))
+            return position, rotation
+
+        out = base + residual
+        position, rotation = place(out)
+        base_position, base_rotation = place(base)
         return {
             "position": position,
             "rotation": rotation,
@@ -365,7 +369,13 @@ class ObjectFramePolicy(KeyframePolicy):
             "score": self.score_net(context).squeeze(-1),
             "features": features,
             "residual": residual,
-            "scene_kept": keep,
+            # The context-only prediction (frame, k, variation; no scene): see imitation_loss.
+            "base": {
+                "position": base_position,
+                "rotation": base_rotation,
+                "gripper_logit": base[..., 9],
+                "collision_logit": base[..., 10],
+            },
         }
 
     def forward(self, batch: dict[str, torch.Tensor]) -> PolicyOutput:
@@ -402,17 +412,21 @@ class ObjectFramePolicy(KeyframePolicy):
         target = batch["action"]
         frames = output.extras["frames"]
         per_frame = self._per_frame_loss(frames, target)
-        weights = torch.softmax(-per_frame.detach() / config.temperature, dim=-1)
-        # The uniform share on log(1 + L): frames that cannot place this target (the world frame
-        # for "above the block") keep a bounded gradient instead of swamping the shared trunk.
-        heads = (weights * per_frame).sum(-1).mean() + config.uniform_share * torch.log1p(per_frame).mean()
-        # The frame choice learns from the samples whose scene was dropped: there no head can have
-        # fitted a training scene, so the best frame is the one whose constant offset is right.
-        ce = -(weights * F.log_softmax(frames["score"], dim=-1)).sum(-1)
-        kept = frames.get("scene_kept")
-        if kept is not None and self.config.score_from == "dropped" and bool((~kept).any()):
-            ce = ce[~kept.reshape(-1)]
-        score = ce.mean()
+        # Two paths per frame: the context alone (base) and base + scene residual. Training both
+        # makes the base place constant offsets exactly; choosing frames by their mean prefers
+        # frames where the target is explained without fitting the training scenes (a residual
+        # can memorise "where the jar was" from the TCP frame; it cannot generalise it).
+        per_frame_base = self._per_frame_loss(frames["base"], target)
+        selection = 0.5 * (per_frame + per_frame_base).detach()
+        weights = torch.softmax(-selection / config.temperature, dim=-1)
+        # The uniform share on sqrt(L) (an L1 error in units of 1 cm / 5 deg): every frame keeps
+        # learning at a constant rate however far off it is, so a frame that is exact but late to
+        # learn (the lamp's socket in the task root) is not starved by an early, rough winner;
+        # and frames that cannot place a target do not swamp the shared trunk as L itself would.
+        heads = (weights * (per_frame + per_frame_base)).sum(-1).mean() + config.uniform_share * (
+            (per_frame + 1e-6).sqrt().mean() + (per_frame_base + 1e-6).sqrt().mean()
+        )
+        score = -(weights * F.log_softmax(frames["score"], dim=-1)).sum(-1).mean()
         # An L1 price on the scene-dependent residual of the chosen frames: the scene may move a
         # target only where that explains the demos consistently (sparse), not to fit noise.
         residual = (weights[..., None] * frames["residual"][..., 0:9].abs()).sum(1).mean()
