@@ -274,7 +274,7 @@ def table2_main(ctx: ReportContext) -> str:
     for name, cmp in (("against the baseline", vs_base), ("against lambda = 0", vs_ctrl)):
         if cmp is not None and cmp["average"]["paired_work"] is not None:
             notes.append(
-                f"Paired work {name} averages the {len(cmp['average']['work_tasks'])} tasks with an episode both "
+                f"Paired work {name} averages the {len(cmp['average']['work_tasks'])} tasks with 2+ episodes both "
                 f"solved: {_tasks_text(cmp['average']['work_tasks'])}."
             )
     covered = [
