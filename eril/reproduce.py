@@ -59,7 +59,9 @@ Quick run: 1 training seed, 4 episodes x 12 tasks per main variant,
 2 for the sweep and ablations, the data-efficiency points 10 and 20 demos at 2 episodes: 384
 episodes. Measured: 20.3 min wall on this machine while other jobs held it at 3-4x its
 cores (the run got 0.7 of one core); 858 CPU s in all (collection 489 s, training 569 s,
-evaluation 151 s wall, 143 episodes/min even so), i.e. about 7-8 min on 2 free cores. Its
+evaluation 151 s wall, 143 episodes/min even so); a second run at load 3-4 (it got one of
+the two cores): 13.4 min wall, 830 CPU s (collection 212 s, training 412 s, evaluation 176 s,
+123 episodes/min). On 2 free cores that is about 7-8 min. Its
 figures are a smoke test, and the report says so.
 """
 
