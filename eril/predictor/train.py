@@ -111,7 +111,10 @@ def tensors(rows: pd.DataFrame, task_index: dict[str, int] | None = None) -> tup
     ids = [task_index[t] for t in rows["task"]] if task_index else [0] * len(rows)
     out = (state, action, k, work, torch.tensor(ids, dtype=torch.long))
     if "policy.features" in rows.columns:  # the internal-features ablation
-        out = out + (torch.tensor(np.stack(rows["policy.features"].to_numpy()), dtype=torch.float32),)
+        features = rows["policy.features"].to_numpy()
+        # An empty set (no counterfactual rows in a test split) has no feature width to stack.
+        array = np.stack(features) if len(features) else np.zeros((0, 0))
+        out = out + (torch.tensor(array, dtype=torch.float32),)
     return out
 
 
