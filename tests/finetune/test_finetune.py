@@ -87,3 +87,15 @@ def test_bad_settings_are_refused(bad):
 
     with pytest.raises(ErilError):
         FinetuneConfig(**bad)
+
+
+def test_free_space_gating_leaves_contact_moves_alone(fixture):
+    """push_buttons' key actions all ignore collisions (hover and press): gated, the term does nothing."""
+    rows, policy, predictor = fixture
+    assert (rows["action"].map(lambda a: a[8]) > 0.5).all()
+    gated, _ = finetune_policy(
+        policy, predictor, rows, FinetuneConfig(lam=50.0, energy_on="free_space", max_epochs=5, patience=5)
+    )
+    plain, _ = finetune_policy(policy, None, rows, FinetuneConfig(lam=50.0, max_epochs=5, patience=5))
+    for a, b in zip(gated.state_dict().values(), plain.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
