@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from eril.geometry import quat_xyzw_to_matrix
 from eril.policy.base import KeyframePolicy, PolicyOutput, rotation_weight
 from eril.policy.object_frame.configuration_object_frame import ObjectFrameConfig
 
@@ -67,19 +68,6 @@ def quat_wxyz_yaw(q: torch.Tensor) -> torch.Tensor:
     """Yaw (rad) of a rotation's x axis in the xy plane; (..., 4) wxyz."""
     w, x, y, z = q.unbind(-1)
     return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def quat_xyzw_to_matrix(q: torch.Tensor) -> torch.Tensor:
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-    x, y, z, w = q.unbind(-1)
-    return torch.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-        ],
-        dim=-1,
-    ).reshape(*q.shape[:-1], 3, 3)  # fmt: skip
 
 
 def matrix_to_quat_xyzw(m: torch.Tensor) -> torch.Tensor:
