@@ -97,7 +97,8 @@ def load_policy(directory: str | Path, task: str | None = None) -> tuple[Keyfram
         policy.load_state_dict(state)
     except RuntimeError as exc:
         raise PolicyCheckpointError(
-            f"{directory / 'model.safetensors'} does not match its config.json ({str(exc).splitlines()[0]})"
+            f"{directory / 'model.safetensors'} does not match its config.json "
+            f"({' '.join(str(exc).split())[:400]}); retrain with `eril train-policy`"
         ) from exc
     policy.eval()
     return policy, meta
