@@ -2,7 +2,7 @@
 
 Run: python benchmarks/bench_finetune.py [--dataset DIR] [--task NAME] [--batch 64]
 Times forward + L_task (+ frozen predictor + L_energy) + backward + LAMB step of the
-built-in policy, same batches, same run.
+default policy (eril.policy.DEFAULT_POLICY), same batches, same run.
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ from pytorch_optimizer import Lamb
 
 from benchmarks._data import benchmark_dataset
 from eril.data.dataset import load_key_actions
+from eril.data.schema import read_info
 from eril.finetune.energy import energy_loss
 from eril.policy.data import index_batch, policy_batch
-from eril.policy.train import BCConfig, anchor_triples, train_policy
+from eril.policy.train import BCConfig, policy_config_for, train_policy
 from eril.predictor.train import PredictorConfig, task_rows, train_predictor
-from eril.tasks import make_task
 
 
 def time_steps(policy, predictor, batch, steps: int, size: int = 64) -> float:
@@ -46,13 +46,17 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    frame = load_key_actions(benchmark_dataset(args.dataset, [args.task]), [args.task])
+    dataset = benchmark_dataset(args.dataset, [args.task])
+    frame = load_key_actions(dataset, [args.task])
     rows = frame[frame["task"] == args.task]
-    anchors = anchor_triples(make_task(args.task).low_dim_names())
-    policy, _ = train_policy(rows, make_task(args.task).num_variations, BCConfig(max_epochs=50), anchors=anchors)
-    predictor = train_predictor(task_rows(frame, args.task), PredictorConfig(max_epochs=50), [args.task]).model
+    config = BCConfig(max_epochs=50)
+    policy_config = policy_config_for(args.task, read_info(dataset)["tasks"][args.task], config)
+    policy, _ = train_policy(rows, policy_config, config)
+    # Unfiltered: the step's cost does not depend on which rows trained the predictor.
+    predictor_config = PredictorConfig(max_epochs=50, filtered=False)
+    predictor = train_predictor(task_rows(frame, args.task), predictor_config, [args.task]).model
     predictor.freeze()
-    batch = policy_batch(rows[rows["episode_success"]])
+    batch = policy_batch(rows[rows["episode_success"]], policy.config)
     time_steps(policy, None, batch, 20)  # warm-up
     for size in (64, 512):
         plain, energy = [], []

@@ -31,7 +31,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from eril.errors import ErilError
+from eril.errors import ErilError, read_json_object
 from eril.resume import file_digest
 
 SCHEMA_VERSION = "eril-dataset/1"
@@ -169,7 +169,7 @@ def read_manifest(root: str | Path, task: str, start: int, end: int) -> dict | N
     path = manifest_path(root, task, start, end)
     if not path.exists():
         return None
-    manifest = _read_json_object(path, "a shard manifest")
+    manifest = read_json_object(path, DatasetError, "a shard manifest")
     if manifest.get("format_version") != MANIFEST_VERSION or not isinstance(manifest.get("files"), dict):
         raise DatasetError(
             f"{path} is not a shard manifest of this eril ({MANIFEST_VERSION}); delete it and rerun the same "
@@ -233,25 +233,11 @@ def write_shard_table(root: str | Path, path: Path, table: pa.Table) -> None:
     write_bytes_atomic(json.dumps(manifest, indent=1).encode(), manifest_path(root, task, *bounds))
 
 
-def _read_json_object(path: Path, what: str) -> dict:
-    try:
-        data = json.loads(path.read_text())
-    except UnicodeDecodeError as exc:
-        raise DatasetError(f"{path} is not text (binary data); {what} is corrupt") from exc
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{path} is not valid JSON ({exc}); {what} is corrupt") from exc
-    except OSError as exc:
-        raise DatasetError(f"{path} cannot be read ({exc.strerror or exc})") from exc
-    if not isinstance(data, dict):
-        raise DatasetError(f"{path} holds a JSON {type(data).__name__}, not an object; {what} is corrupt")
-    return data
-
-
 def read_info(root: str | Path) -> dict:
     path = Path(root) / "meta" / "info.json"
     if not path.exists():
         raise DatasetError(f"{path} does not exist: {root} is not an eril dataset (make one with `eril collect`)")
-    info = _read_json_object(path, "the dataset metadata")
+    info = read_json_object(path, DatasetError, "the dataset metadata")
     version = info.get("schema_version")
     if version != SCHEMA_VERSION:
         raise DatasetError(

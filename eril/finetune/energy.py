@@ -11,10 +11,7 @@ from eril.predictor.model import EnergyPredictor
 def predicted_work(predictor: EnergyPredictor, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> torch.Tensor:
     """E_hat = g(s_k, a_hat_k, k) [J], (B,): differentiable in the policy's action."""
     extra = output.features if predictor.config.get("extra_dim") else None  # internal-features ablation
-    kwargs = {"extra": extra}
-    if predictor.config.get("task_state_dim"):  # a predictor that also reads the object state
-        kwargs["task_state"] = batch["task_state"]
-    return predictor(batch["robot_state"], output.as_action(), batch["k"].to(batch["robot_state"].dtype), **kwargs)
+    return predictor(batch["robot_state"], output.as_action(), batch["k"].to(batch["robot_state"].dtype), extra=extra)
 
 
 def energy_loss(predictor: EnergyPredictor, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -33,7 +33,7 @@ import torch
 from pytorch_optimizer import Lamb
 
 from eril.early_stopping import EarlyStopping
-from eril.errors import ErilError
+from eril.errors import ConfigError
 from eril.finetune.energy import predicted_work
 from eril.policy.base import KeyframePolicy
 from eril.policy.data import expert_rows, index_batch, policy_batch
@@ -68,19 +68,26 @@ class FinetuneConfig:
     energy_on: str = "all"
 
     def __post_init__(self) -> None:
-        if not math.isfinite(self.lam) or self.lam < 0:
-            raise ErilError(f"lambda must be a finite number >= 0, got {self.lam}")
-        if self.energy_on not in ("all", "free_space"):
-            raise ErilError(f"energy_on must be 'all' or 'free_space', got {self.energy_on!r}")
+        """Refuse settings that would fine-tune nonsense (``--lam nan``, ``--lam -100``, ``--max-epochs 0``)."""
+        if not (isinstance(self.lam, (int, float)) and math.isfinite(self.lam) and self.lam >= 0):
+            raise ConfigError(f"--lam must be a finite number >= 0 (the paper: 10), got {self.lam!r}")
         if self.formulation not in FORMULATIONS:
-            raise ErilError(f"unknown fine-tuning formulation {self.formulation!r}; choose from {list(FORMULATIONS)}")
-        if not math.isfinite(self.budget) or self.budget < 0:
-            raise ErilError(f"budget must be a finite number >= 0, got {self.budget}")
-        if self.max_epochs < 1:
-            raise ErilError(f"max_epochs must be at least 1, got {self.max_epochs}")
-        if self.lr <= 0 or not math.isfinite(self.lr):
-            raise ErilError(f"lr must be a positive number, got {self.lr}")
-
+            raise ConfigError(f"unknown fine-tuning formulation {self.formulation!r}; choose from {list(FORMULATIONS)}")
+        if self.energy_on not in ("all", "free_space"):
+            raise ConfigError(f"--energy-on must be 'all' or 'free_space', got {self.energy_on!r}")
+        for name in ("budget", "dual_lr"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ConfigError(f"fine-tuning {name} must be a finite number >= 0, got {getattr(self, name)!r}")
+        for name in ("max_epochs", "patience", "batch_size", "threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                flag = "--max-epochs" if name == "max_epochs" else name
+                raise ConfigError(f"fine-tuning {flag} must be an integer of at least 1, got {value!r}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ConfigError(f"fine-tuning lr must be a finite number > 0, got {self.lr!r}")
+        for name in ("warmup_fraction", "val_fraction"):
+            if not 0 <= getattr(self, name) < 1:
+                raise ConfigError(f"fine-tuning {name} must be in [0, 1), got {getattr(self, name)!r}")
 
 def work_range_per_k(rows: pd.DataFrame, max_k: int) -> tuple[torch.Tensor, torch.Tensor]:
     """E_min[k], E_max[k] [J]: the measured work range of each key-action index (all executions)."""

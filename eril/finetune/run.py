@@ -8,14 +8,13 @@ A checkpoint made from other inputs is refused unless ``overwrite``.
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 
 from tqdm import tqdm
 
 from eril.data.dataset import load_key_actions
-from eril.errors import ConfigError, ErilError
+from eril.errors import ErilError
 from eril.finetune.finetune import FinetuneConfig, finetune_policy
 from eril.policy.checkpoint import load_policy, save_policy
 from eril.predictor.checkpoint import load_predictor, read_config
@@ -26,24 +25,6 @@ from eril.resume import check_or_retrain, file_digest, frame_fingerprint
 
 class CheckpointTaskError(ErilError):
     """A checkpoint trained for another task than the one it is used for."""
-
-
-def validate_finetune_config(config: FinetuneConfig) -> None:
-    """Refuse settings that would fine-tune nonsense (``--lam nan``, ``--lam -100``, ``--max-epochs 0``)."""
-    values = {f.name: getattr(config, f.name) for f in fields(config)}
-    lam = values.get("lam")
-    if lam is not None and not (isinstance(lam, (int, float)) and math.isfinite(lam) and lam >= 0):
-        raise ConfigError(f"--lam must be a finite number >= 0 (the paper: 10), got {lam!r}")
-    for name in ("max_epochs", "patience", "batch_size", "threads"):
-        value = values.get(name)
-        if name in values and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-            flag = "--max-epochs" if name == "max_epochs" else name
-            raise ConfigError(f"fine-tuning {flag} must be an integer of at least 1, got {value!r}")
-    if "lr" in values and not (math.isfinite(values["lr"]) and values["lr"] > 0):
-        raise ConfigError(f"fine-tuning lr must be a finite number > 0, got {values['lr']!r}")
-    for name in ("warmup_fraction", "val_fraction"):
-        if name in values and not (0 <= values[name] < 1):
-            raise ConfigError(f"fine-tuning {name} must be in [0, 1), got {values[name]!r}")
 
 
 def checkpoint_digest(directory: Path) -> str:
@@ -62,7 +43,6 @@ def finetune_task(
 ):
     """Fine-tune the policy at ``pretrained`` with the predictor at ``predictor_dir`` into
     ``directory``, unless it is there from these inputs and settings; returns the fine-tuning record."""
-    validate_finetune_config(config)
     rows = frame[frame["task"] == task]
     # Loading first: a missing, damaged or other-task checkpoint is refused before any digest.
     policy, policy_meta = load_policy(pretrained)
@@ -98,7 +78,6 @@ def finetune_policies(
 ) -> str:
     """``policy_dir/<task>`` + ``predictor_dir/<task>`` -> ``out/<task>`` (resumable); returns a table."""
     config = config or FinetuneConfig()
-    validate_finetune_config(config)
     out = Path(out)
     frame = load_key_actions(dataset, tasks)
     tasks = tasks or sorted(frame["task"].unique())

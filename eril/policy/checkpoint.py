@@ -15,7 +15,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 import eril
-from eril.errors import ErilError
+from eril.errors import ErilError, read_json_object
 from eril.policy.base import KeyframePolicy
 from eril.policy.factory import make_config, make_policy
 
@@ -54,12 +54,7 @@ def read_policy_meta(directory: str | Path) -> dict:
     path = directory / "config.json"
     if not path.exists() or not (directory / "model.safetensors").exists():
         raise PolicyCheckpointError(f"{directory} is not a policy checkpoint (config.json + model.safetensors)")
-    try:
-        meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise PolicyCheckpointError(f"{path} is not valid JSON ({exc}); retrain with `eril train-policy`") from exc
-    if not isinstance(meta, dict):
-        raise PolicyCheckpointError(f"{path} is not a JSON object; retrain with `eril train-policy`")
+    meta = read_json_object(path, PolicyCheckpointError, "the checkpoint (retrain with `eril train-policy`)")
     if meta.get("format_version") != FORMAT_VERSION:
         raise PolicyCheckpointError(
             f"{path}: policy format {meta.get('format_version')!r}, this eril reads {FORMAT_VERSION!r}; "

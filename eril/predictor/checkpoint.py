@@ -18,6 +18,7 @@ from safetensors.torch import load_file, save_file
 
 import eril
 from eril.data.schema import ACTION_DIM, ACTION_NAMES, STATE_DIM, STATE_NAMES
+from eril.errors import read_json_object
 from eril.predictor.model import EnergyPredictor
 from eril.predictor.train import PredictorError
 
@@ -63,17 +64,7 @@ def save_predictor(
 
 def read_config(path: Path) -> dict:
     """A checkpoint's config.json as a dict, or PredictorError naming the file."""
-    try:
-        meta = json.loads(path.read_text())
-    except UnicodeDecodeError as exc:
-        raise PredictorError(f"{path} is not text (binary data): the checkpoint is corrupt; retrain it") from exc
-    except json.JSONDecodeError as exc:
-        raise PredictorError(f"{path} is not valid JSON ({exc}): the checkpoint is corrupt; retrain it") from exc
-    except OSError as exc:
-        raise PredictorError(f"{path} cannot be read ({exc.strerror or exc})") from exc
-    if not isinstance(meta, dict):
-        raise PredictorError(f"{path} holds a JSON {type(meta).__name__}, not an object: the checkpoint is corrupt")
-    return meta
+    return read_json_object(path, PredictorError, "the checkpoint (retrain it)")
 
 
 def load_predictor(directory: str | Path, task: str | None = None) -> tuple[EnergyPredictor, dict]:

@@ -76,10 +76,10 @@ def step_action(action: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
     return torch.cat([position, rotation, action[..., 7:9]], dim=-1)
 
 
-def descent_direction(model: EnergyPredictor, state: torch.Tensor, action: torch.Tensor, k: torch.Tensor, **kw):
+def descent_direction(model: EnergyPredictor, state: torch.Tensor, action: torch.Tensor, k: torch.Tensor):
     """Unit 6-D directions (position in 2 cm, rotation in 10 deg units) of steepest predicted descent."""
     u = torch.zeros(action.shape[0], 6, requires_grad=True)
-    model(state, step_action(action, u), k, **kw).sum().backward()
+    model(state, step_action(action, u), k).sum().backward()
     g = -u.grad
     return g / g.norm(dim=-1, keepdim=True).clamp_min(1e-12)
 
@@ -88,15 +88,8 @@ def _predict(model: EnergyPredictor, rows: pd.DataFrame) -> np.ndarray:
     state = torch.tensor(np.stack(rows["observation.state"].to_numpy()), dtype=torch.float32)
     action = torch.tensor(np.stack(rows["action"].to_numpy()), dtype=torch.float32)
     k = torch.tensor(rows["k"].to_numpy(), dtype=torch.float32)
-    kw = _extra_inputs(model, rows)
     with torch.no_grad():
-        return model(state, action, k, **kw).numpy()
-
-
-def _extra_inputs(model: EnergyPredictor, rows: pd.DataFrame) -> dict:
-    if model.config.get("task_state_dim"):
-        return {"task_state": torch.tensor(np.stack(rows["observation.task_state"].to_numpy()), dtype=torch.float32)}
-    return {}
+        return model(state, action, k).numpy()
 
 
 def ranking_accuracy(rows: pd.DataFrame, predicted: np.ndarray, tie_J: float) -> tuple[float, int]:
@@ -159,7 +152,6 @@ def dataset_metrics(model: EnergyPredictor, rows: pd.DataFrame, tie_J: float) ->
 def gradient_metrics(model: EnergyPredictor, task: str, rows: pd.DataFrame, config: ProbeConfig) -> dict:
     """Execute gradient and random steps from held-out demo states in the simulator (see the module doc)."""
     from eril.data.counterfactuals import SnapshotRecorder
-    from eril.errors import InvalidActionError, SimulationError
     from eril.sim import snapshot
     from eril.tasks.demo import DemoRunner
 
@@ -184,23 +176,20 @@ def gradient_metrics(model: EnergyPredictor, task: str, rows: pd.DataFrame, conf
             state = torch.tensor(ka.robot_state, dtype=torch.float32)[None]
             action = torch.tensor(ka.action, dtype=torch.float32)[None]
             k = torch.tensor([float(ka.k)])
-            kw = {"task_state": torch.tensor(ka.task_state, dtype=torch.float32)[None]} if model.config.get(
-                "task_state_dim"
-            ) else {}
-            directions = [descent_direction(model, state, action, k, **kw)]
+            directions = [descent_direction(model, state, action, k)]
             for _ in range(config.random_directions):
                 d = torch.tensor(rng.normal(size=(1, 6)), dtype=torch.float32)
                 directions.append(d / d.norm())
             candidates = [action] + [step_action(action, d).detach() for d in directions]
             with torch.no_grad():
-                predicted = [float(model(state, a, k, **kw)) for a in candidates]
+                predicted = [float(model(state, a, k)) for a in candidates]
             measured = []
             for a in candidates:
                 snapshot.restore(sim, recorder.snapshots[ka.k], runner.task)
                 try:
                     result = sim.execute(a[0].double().numpy(), should_stop=lambda: runner.task.success(sim))
                     measured.append(result.work)
-                except (InvalidActionError, SimulationError, ErilError):
+                except ErilError:  # IK, planning, timing, physics: the step cannot be executed
                     measured.append(float("nan"))
             if not all(np.isfinite(measured)):
                 continue

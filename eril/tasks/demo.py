@@ -14,7 +14,6 @@ seed can never end the collection of a shard.
 
 from __future__ import annotations
 
-import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,7 +21,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from eril.errors import ErilError
+from eril.errors import failure_reason
 from eril.sim.executor import ActionResult, PandaSim, SimConfig
 from eril.sim.key_action import KeyAction
 from eril.tasks.base import Task
@@ -30,7 +29,6 @@ from eril.tasks.registry import make_task
 
 MAX_ATTEMPTS = 10
 
-log = logging.getLogger(__name__)
 
 
 class _CallbackFailed(Exception):
@@ -122,14 +120,8 @@ class DemoRunner:
             except MemoryError:
                 raise
             except Exception as exc:
-                # ErilError: what eril detects (invalid waypoint, TimingError, SimulationError).
-                # Anything else is a library failing on this seed's geometry: still one attempt's
-                # failure, recorded and retried, never the end of the shard.
-                if not isinstance(exc, ErilError):
-                    log.warning(
-                        "%s: unexpected %s in a demo attempt", self.task.name, type(exc).__name__, exc_info=True
-                    )
-                record.failure = f"{type(exc).__name__}: {exc}"
+                # One attempt's failure, recorded and retried, never the end of the shard.
+                record.failure = failure_reason(exc, f"{self.task.name}: a demo attempt")
                 record.success = False
             if record.success:
                 break

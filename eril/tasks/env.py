@@ -21,14 +21,13 @@ Observation (a dict):
 
 from __future__ import annotations
 
-import logging
 import numbers
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from eril.errors import ErilError
+from eril.errors import ErilError, failure_reason
 from eril.sim.cameras import IMAGE_SIZE, CameraRig
 from eril.sim.executor import PandaSim, SimConfig
 from eril.sim.key_action import ACTION_DIM, KeyAction
@@ -37,7 +36,6 @@ from eril.tasks.registry import TASK_NAMES, make_task
 
 MAX_KEY_ACTIONS = 25  # RLBench / PerAct / RVT-2 evaluation protocol
 
-log = logging.getLogger(__name__)
 
 
 class EnvUsageError(ErilError, ValueError):
@@ -140,12 +138,8 @@ class TaskEnv(gym.Env):
             # SimulationError). The last-resort catch is deliberate: an exception that a library
             # raises inside one key action (mink, OMPL, toppra, MuJoCo) is a property of that
             # action, and must end its episode, never the evaluation or reproduce run around it.
-            if not isinstance(exc, ErilError):
-                log.warning(
-                    "%s: unexpected %s while executing a key action", self.task.name, type(exc).__name__, exc_info=True
-                )
             info.update(work=0.0, n_steps=0, joint_path_length=0.0, collided=False, motion="invalid")
-            info["invalid_action"] = f"{type(exc).__name__}: {exc}"
+            info["invalid_action"] = failure_reason(exc, f"{self.task.name}: a key action")
             success = False
         info["success"] = success
         terminated = success or info["invalid_action"] is not None

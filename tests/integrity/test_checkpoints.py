@@ -166,7 +166,7 @@ def test_a_config_with_another_model_shape_is_refused(ckpt):
         (["finetune", "{ds}", "--policy", "{out}", "--predictor", "{out}", "--out", "{out}", "--lam", "inf"], "lam"),
         (
             ["finetune", "{ds}", "--policy", "{out}", "--predictor", "{out}", "--out", "{out}", "--max-epochs", "0"],
-            "max_epochs must be",
+            "--max-epochs must be",
         ),
         (["filter", "{ds}", "--min-cluster-fraction", "5"], "--min-cluster-fraction must be in (0, 1]"),
         (["filter", "{ds}", "--min-cluster-fraction", "0"], "--min-cluster-fraction must be in (0, 1]"),
@@ -186,7 +186,6 @@ def test_bad_numbers_are_refused_before_any_work(small_dataset, tmp_path, capsys
 def test_config_dataclasses_validate_at_the_api_boundary(small_dataset, tmp_path):
     from eril.errors import ConfigError
     from eril.finetune.finetune import FinetuneConfig
-    from eril.finetune.run import validate_finetune_config
     from eril.predictor.run import train_predictors
     from eril.predictor.train import PredictorConfig
 
@@ -195,10 +194,9 @@ def test_config_dataclasses_validate_at_the_api_boundary(small_dataset, tmp_path
     from eril.errors import ErilError
 
     for lam in (float("nan"), -1.0):
-        # FinetuneConfig may refuse it itself; validate_finetune_config refuses it for any config object
         with pytest.raises(ErilError, match="lam"):
-            validate_finetune_config(FinetuneConfig(lam=lam))
-    validate_finetune_config(FinetuneConfig(lam=0.0))  # lambda = 0 is the control, valid
+            FinetuneConfig(lam=lam)
+    assert FinetuneConfig(lam=0.0).lam == 0.0  # lambda = 0 is the control, valid
 
 
 def _edit_config(directory, **changes):

@@ -27,11 +27,11 @@ class ObjectFrameConfig(PolicyConfig):
     position_scale: float = 0.01  # m: a position error this large costs 1
     rotation_scale_deg: float = 5.0  # deg: a rotation error this large costs 1 (RVT-2's bins)
     offset_scale: float = 0.1  # m: the network's offsets are in units of this
-    # Relaxed winner-take-all over frames: softmin temperature (loss units) and the share of
-    # the loss every frame's head keeps, so that no head is starved before it is any good.
+    # Relaxed winner-take-all over frames: softmin temperature (loss units) and the share of the
+    # (L1) loss every frame keeps, so that no frame is starved before it is any good.
     temperature: float = 1.0
+    uniform_share: float = 0.2
     # After this many epochs, frames that place no training sample within the prune_above loss
     # (400 = 20 cm at 1 cm per unit) stop being computed (0: never prune).
     prune_after_epochs: int = 80
     prune_above: float = 400.0
-    uniform_share: float = 0.2

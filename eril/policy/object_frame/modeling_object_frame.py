@@ -1,23 +1,26 @@
 """``ObjectFramePolicy``: predict each key action as a pose in the frame of an attended object.
 
 RLBench's waypoints are poses defined relative to objects ("10 cm above the block, fingers
-across its faces"). The policy offers a set of candidate frames built from the observation:
-the world, the current TCP, the task root (where static fixtures stand), every object of the
-task state, and every point entity (a button, a handle) oriented like the task root. Frames are
-yaw-only (objects stand on the table). A body with a yaw symmetry (a cube: pi / 2; a body of
-revolution: any) is also offered canonicalised: the equivalent yaw nearest the TCP's yaw and
-nearest the task root's (the scripted demos choose among a cube's four grasps the one the wrist
-turns least for; ``near_yaw``).
+across its faces"). The policy offers candidate frames built from the observation: the world;
+the TCP, upright (yaw only) and in its full orientation ("5 cm further along the approach");
+the task root (where static fixtures stand); every object of the task state, upright, and in
+its full orientation unless it is symmetric (a lying bottle); every point entity (a button, a
+handle) oriented like the task root. A body with a yaw symmetry (a cube: pi / 2; a body of
+revolution: any) is offered canonicalised instead: the equivalent yaw nearest the TCP's and
+nearest the task root's (the scripted demos grasp a cube by the faces the wrist turns least
+for; ``near_yaw``).
 
-For every frame f one shared MLP reads the scene as seen from f (TCP pose, every object's
-position and relative yaw, joint values, arm angles; plus which frame, k and the variation) and
-predicts the target's offset and rotation in f, the gripper and collision logits, and a score.
-The action executed is the best-scoring frame's. Training is relaxed winner-take-all: every
-frame's head is trained on the world-frame imitation loss weighted by a softmin over the
-frames' losses (plus a small uniform share), and the score learns that softmin as its target.
-Everything is translation- and yaw-equivariant by construction, which is what generalises over
-object poses from 100 demos; the executed action stays differentiable in the network's
-parameters for the energy regulariser.
+Each frame's prediction (the target's offset and rotation in the frame, gripper and collision
+logits) is a base read from the context alone (which frame, k, a bag of words of the
+variation's description) plus a bounded residual from the scene as seen from the frame (TCP
+pose, every object's position and orientation, joint values, the robot base, arm angles). The
+executed action is that of the frame with the best score, itself read from the context only.
+Training is relaxed winner-take-all: both paths of every frame are trained on the world-frame
+imitation loss weighted by a softmin over the frames' mean loss of the two paths (plus a small
+L1 share for every frame), the score learns that softmin, and after a warm-up the frames that
+place no sample within 20 cm are pruned. Everything is translation- and yaw-equivariant by
+construction, which is what generalises over object poses from 100 demos; the executed action
+stays differentiable in the network's parameters for the energy regulariser.
 
 L_task = ||dp||^2 / s^2 + (1 - <q, q*>^2) / sin^2(r / 2) + BCE(gripper) + BCE(collision), with
 s = 1 cm and r = 5 deg: a 1 cm and a 5 deg error cost the same.
