@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from eril.errors import ErilError
+from eril.errors import ConfigError, ErilError
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -173,6 +173,16 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
     predictor_dir = Path(args.predictor) / ("unfiltered" if args.unfiltered_predictor else "filtered")
     print(finetune_policies(args.dataset, args.policy, predictor_dir, args.out, tasks, config, args.overwrite))
     print(f"fine-tuned policies in {args.out}/<task>")
+    return 0
+
+
+def _cmd_diagnose(args: argparse.Namespace) -> int:
+    from eril.evaluate.diagnose import diagnose
+    from eril.tasks.registry import parse_task_list
+
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be at least 1, got {args.episodes}")
+    print(diagnose(args.policy, parse_task_list(args.tasks), args.episodes, seed=args.seed, out=args.out))
     return 0
 
 
@@ -415,6 +425,15 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True)
     ev.add_argument("--videos", type=int, default=0, help="record the first N episodes per task as MP4 (out/videos)")
     ev.set_defaults(func=_cmd_evaluate)
+    diag = sub.add_parser(
+        "diagnose", help="where policies depart from the scripted expert: error per key action, cause per failure"
+    )
+    diag.add_argument("--policy", required=True, help="directory with one policy checkpoint per task")
+    diag.add_argument("--tasks", default="all")
+    diag.add_argument("--episodes", type=int, default=20, help="evaluation episodes per task")
+    diag.add_argument("--seed", type=int, default=0, help="evaluation seed (the same scenes as `eril evaluate`)")
+    diag.add_argument("--out", default=None, help="directory for diagnosis.md and diagnosis.json")
+    diag.set_defaults(func=_cmd_diagnose)
     rep = sub.add_parser("reproduce", help="the whole paper from nothing: data, models, evaluation, tables")
     rep.add_argument("--quick", action="store_true", help="small version: under 10 minutes on 2 cores")
     rep.add_argument("--out", default=None, help="run directory (default runs/reproduce[-quick])")
