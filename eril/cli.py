@@ -78,6 +78,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         cameras=[c for c in args.cameras.split(",") if c] if args.cameras else [],
         shard_size=args.shard_size,
         counterfactuals=args.counterfactuals,
+        measure_params=_measure_params(args.measure_params),
     )
     summary = collect(config, command=" ".join(["eril", *sys.argv[1:]]))
     print(
@@ -91,10 +92,35 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _measure_params(path: str | None) -> dict:
+    """``--measure-params FILE``: the JSON object {measure: {constant: values}}, or {}."""
+    from eril.errors import read_json_object
+
+    return read_json_object(Path(path), ConfigError, "--measure-params") if path else {}
+
+
+def _cmd_measures(args: argparse.Namespace) -> int:
+    from eril import measures
+
+    if args.dataset is None:
+        for m in measures.MEASURES.values():
+            print(f"{m.name:<16} [{m.unit}] {m.column:<24} {m.description}")
+        return 0
+    from eril.data.dataset import load_key_actions
+    from eril.report.measures import agreement_section
+
+    print(agreement_section(load_key_actions(args.dataset), args.out))
+    if args.out:
+        print(f"wrote {Path(args.out) / 'measure_agreement.md'} and .tex")
+    return 0
+
+
 def _cmd_filter(args: argparse.Namespace) -> int:
     from eril.data.filtering import FilterConfig, filter_dataset
 
-    config = FilterConfig(min_cluster_fraction=args.min_cluster_fraction, min_samples=args.min_samples)
+    config = FilterConfig(
+        min_cluster_fraction=args.min_cluster_fraction, min_samples=args.min_samples, measure=args.measure
+    )
     table = filter_dataset(args.dataset, config)
     print(table.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
     print(f"atypical flags written to {args.dataset}/data; plots in {args.dataset}/plots")
@@ -104,7 +130,7 @@ def _cmd_filter(args: argparse.Namespace) -> int:
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from eril.data.inspect import summarize
 
-    print(summarize(args.dataset).to_string(index=False, float_format=lambda v: f"{v:.2f}"))
+    print(summarize(args.dataset, args.measure).to_string(index=False, float_format=lambda v: f"{v:.2f}"))
     return 0
 
 
@@ -118,6 +144,7 @@ def _cmd_train_predictor(args: argparse.Namespace) -> int:
         counterfactuals=not args.expert_only,
         seed=args.seed,
         max_epochs=args.max_epochs,
+        measure=args.measure,
     )
     tasks = parse_task_list(args.tasks) if args.tasks else None
     train_predictors(
@@ -169,6 +196,7 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
         energy_on=args.energy_on,
         max_epochs=args.max_epochs,
         seed=args.seed,
+        measure=args.measure,
     )
     predictor_dir = Path(args.predictor) / ("unfiltered" if args.unfiltered_predictor else "filtered")
     print(finetune_policies(args.dataset, args.policy, predictor_dir, args.out, tasks, config, args.overwrite))
@@ -293,6 +321,18 @@ def _showcase(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_measure(parser: argparse.ArgumentParser, what: str) -> None:
+    from eril import measures
+
+    parser.add_argument(
+        "--measure",
+        default=measures.DEFAULT_MEASURE,
+        metavar="NAME",
+        help=f"energy measure {what}: {', '.join(measures.names())} (default {measures.DEFAULT_MEASURE}, the "
+        "paper's; see `eril measures`)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eril", description="Energy-regularised imitation learning (MuJoCo Panda).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -331,15 +371,30 @@ def build_parser() -> argparse.ArgumentParser:
         help="also execute K perturbed actions (and the expert action) from each key action's restored state, "
         "labelled with their work as rows with counterfactual = True",
     )
+    col.add_argument(
+        "--measure-params",
+        default=None,
+        metavar="FILE",
+        help='JSON constants of the energy measures, e.g. {"copper_loss": {"resistance_ohm": [7 values]}} '
+        "(default: the documented assumptions in eril/measures.py; recorded in meta/info.json)",
+    )
     col.set_defaults(func=_cmd_collect)
     filt = sub.add_parser("filter", help="flag atypical key actions with HDBSCAN (adds an 'atypical' column)")
     filt.add_argument("dataset")
     filt.add_argument("--min-cluster-fraction", type=float, default=0.10)
     filt.add_argument("--min-samples", type=int, default=5)
+    _add_measure(filt, "clustered with the arm motion")
     filt.set_defaults(func=_cmd_filter)
     insp = sub.add_parser("inspect", help="summary table of a dataset")
     insp.add_argument("dataset")
+    _add_measure(insp, "of the per-key-action columns")
     insp.set_defaults(func=_cmd_inspect)
+    meas = sub.add_parser(
+        "measures", help="the energy measures; with a dataset: how they agree (Spearman rank correlation per task)"
+    )
+    meas.add_argument("dataset", nargs="?", default=None)
+    meas.add_argument("--out", default=None, help="directory for measure_agreement.md and .tex")
+    meas.set_defaults(func=_cmd_measures)
     tp = sub.add_parser("train-predictor", help="train the energy predictors (one per task) and write Table 1")
     tp.add_argument("dataset")
     tp.add_argument("--out", required=True)
@@ -350,6 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--expert-only", action="store_true", help="leave out counterfactual rows (the paper's predictor)"
     )
     tp.add_argument("--shared", action="store_true", help="also train one shared model with a task embedding")
+    _add_measure(tp, "the predictor learns")
     tp.add_argument("--max-epochs", type=int, default=3000)
     tp.add_argument("--seed", type=int, default=0)
     tp.add_argument(
@@ -393,6 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--lam", type=float, default=10.0, help="energy weight lambda (the paper: 10)")
     ft.add_argument("--tasks", default=None)
     ft.add_argument("--unfiltered-predictor", action="store_true", help="use the predictor trained without HDBSCAN")
+    _add_measure(ft, "to lower (the predictor must predict it)")
     ft.add_argument("--max-epochs", type=int, default=300)
     ft.add_argument("--seed", type=int, default=0)
     ft.add_argument(

@@ -35,6 +35,7 @@ import pyarrow as pa
 from tqdm import tqdm
 
 import eril
+from eril import measures
 from eril.data import schema
 from eril.data.counterfactuals import SnapshotRecorder, counterfactual_rows
 from eril.data.keyframes import keypoint_discovery, tick_frames
@@ -54,6 +55,9 @@ class CollectConfig:
     shard_size: int = 10
     max_attempts: int = 10
     counterfactuals: int = 0  # perturbed actions executed from each key action's state (eril.data.counterfactuals)
+    # Constants of the energy measures, {measure: {field: values}} (eril.measures), e.g. the
+    # assumed motor constants of copper_loss; empty: the documented defaults.
+    measure_params: dict = field(default_factory=dict)
 
     def validate(self) -> None:
         """Refuse settings that cannot make a dataset, before anything is written (DatasetError)."""
@@ -75,12 +79,15 @@ class CollectConfig:
             raise DatasetError(f"unknown cameras {unknown}; available: {', '.join(CAMERA_NAMES)}")
         if len(set(self.cameras)) != len(self.cameras):
             raise DatasetError(f"--cameras names a camera twice: {self.cameras}")
+        measures.parse_params(self.measure_params)
 
     def settings(self) -> dict:
         """What must match for a resumed collection to be the same collection."""
         out = {k: v for k, v in asdict(self).items() if k not in ("out", "workers")}
         if not self.counterfactuals:  # a collection without them is what collections were before the option
             del out["counterfactuals"]
+        if not self.measure_params:  # the default constants: what collections were before the option
+            del out["measure_params"]
         return out
 
 
@@ -149,10 +156,17 @@ def _png(array: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _episode_rows(record: DemoRecord, episode: int, seed: int) -> tuple[dict, dict, int]:
+def _episode_rows(
+    record: DemoRecord, episode: int, seed: int, measure_params: dict | None = None
+) -> tuple[dict, dict, int]:
+    """Key-action rows (every energy measure labelled from each action's trace) and the episode row.
+
+    ``measure_params``: constants of the measures, as :func:`eril.measures.parse_params` returns."""
     rows: dict[str, list] = {name: [] for name in schema.KEY_ACTION_SCHEMA.names}
     for ka in record.key_actions:
         r = ka.result
+        for name, value in measures.label(r.trace, measure_params).items():
+            rows[name].append(value)
         rows["task"].append(record.task)
         rows["variation"].append(record.variation)
         rows["episode"].append(episode)
@@ -163,7 +177,6 @@ def _episode_rows(record: DemoRecord, episode: int, seed: int) -> tuple[dict, di
         rows["observation.state"].append(ka.robot_state.tolist())
         rows["observation.task_state"].append(ka.task_state.tolist())
         rows["action"].append(ka.action.tolist())
-        rows["action_work"].append(r.work)
         rows["arm_motion"].append(r.joint_path_length)
         rows["n_steps"].append(r.n_steps)
         rows["collided"].append(r.collided)
@@ -206,6 +219,7 @@ def run_shard(job: tuple[CollectConfig, str, int, int]) -> tuple[str, int, int, 
     """Run and write one shard; returns (task, start, end, successes, physics steps)."""
     config, task, start, end = job
     root = Path(config.out)
+    params = measures.parse_params(config.measure_params)
     runner = _RUNNERS.get(task)
     if runner is None:
         runner = _RUNNERS[task] = DemoRunner(task)
@@ -241,9 +255,11 @@ def run_shard(job: tuple[CollectConfig, str, int, int]) -> tuple[str, int, int, 
                 on_attempt=on_attempt,
                 before_action=before_action,
             )
-            rows, episode_row, n = _episode_rows(record, episode, seed)
+            rows, episode_row, n = _episode_rows(record, episode, seed, params)
             if recorder is not None:
-                extra = counterfactual_rows(runner, record, recorder.snapshots, config.counterfactuals, episode, seed)
+                extra = counterfactual_rows(
+                    runner, record, recorder.snapshots, config.counterfactuals, episode, seed, measure_params=params
+                )
                 for name, values in extra.items():
                     rows[name].extend(values)
             for name, values in rows.items():
@@ -294,10 +310,15 @@ def _info(config: CollectConfig, command: str) -> dict:
             "observation.state": {"dtype": "float64", "shape": [schema.STATE_DIM], "names": schema.STATE_NAMES},
             "observation.task_state": {"dtype": "float64", "shape": ["task-specific"]},
             "action": {"dtype": "float64", "shape": [schema.ACTION_DIM], "names": schema.ACTION_NAMES},
-            "action_work": {"dtype": "float64", "shape": [1], "unit": "J"},
+            **{
+                m["column"]: {"dtype": "float64", "shape": [1], "unit": m["unit"], "description": m["description"]}
+                for m in measures.describe().values()
+            },
             "arm_motion": {"dtype": "float64", "shape": [1], "unit": "rad"},
             "k": {"dtype": "int32", "shape": [1], "description": "key-action index (step-count feature)"},
         },
+        # The energy measures labelled (one column each) and the constants they were labelled with.
+        "measures": measures.describe(measures.parse_params(config.measure_params)),
         "shard_manifests": schema.MANIFEST_VERSION,
         "episode_seeds": EPISODE_SEEDS,
         "complete": False,

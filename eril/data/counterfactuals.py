@@ -21,8 +21,8 @@ from one state by the reference row and the perturbed rows, which are executed a
 
 Perturbations are seeded by (episode seed, k, j), and execution is deterministic, so a
 dataset is reproducible row by row. An action that cannot be executed (no IK solution, no
-plan, unstable physics) is kept as a row with ``motion = "invalid"``, ``action_work`` and
-``arm_motion`` NaN and ``n_steps`` 0: a policy issuing it would fail the episode, which is
+plan, unstable physics) is kept as a row with ``motion = "invalid"``, ``action_work`` (and every
+other energy measure) and ``arm_motion`` NaN and ``n_steps`` 0: a policy issuing it would fail the episode, which is
 information; code that regresses work drops those rows (``np.isfinite(action_work)``).
 
 Columns (:data:`eril.data.schema.KEY_ACTION_SCHEMA`): ``counterfactual`` is True for these rows
@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eril import measures
 from eril.data.schema import KEY_ACTION_SCHEMA, PERTURBATION_DIM
 from eril.errors import ErilError
 from eril.sim import snapshot
@@ -133,12 +134,14 @@ def counterfactual_rows(
     episode: int,
     seed: int,
     config: PerturbationConfig | None = None,
+    measure_params: dict | None = None,
 ) -> dict[str, list]:
     """Rows (columns of the key-action schema) of the counterfactuals of one recorded demo.
 
     ``snapshots[k]`` is the state before key action k (from :class:`SnapshotRecorder`);
     ``seed`` is the episode's seed. 1 + ``n_perturbed`` rows per key action (see the module
-    docstring). The simulator is left in the state after the last execution.
+    docstring), each labelled with every energy measure (:mod:`eril.measures`, constants
+    ``measure_params``). The simulator is left in the state after the last execution.
     """
     if len(snapshots) < len(record.key_actions):
         raise ValueError(f"{len(snapshots)} snapshots for {len(record.key_actions)} key actions: record them all")
@@ -153,15 +156,16 @@ def counterfactual_rows(
             snapshot.restore(sim, snapshots[ka.k], task)
             try:
                 r = sim.execute(action, should_stop=lambda: task.success(sim))
-                work, motion_len, steps, collided, motion = (
-                    r.work,
+                labels = measures.label(r.trace, measure_params)
+                motion_len, steps, collided, motion = (
                     r.joint_path_length,
                     r.n_steps,
                     r.collided,
                     r.motion,
                 )
             except ErilError:
-                work, motion_len, steps, collided, motion = float("nan"), float("nan"), 0, False, "invalid"
+                labels = measures.invalid_labels()
+                motion_len, steps, collided, motion = float("nan"), 0, False, "invalid"
             values = {
                 "task": record.task,
                 "variation": record.variation,
@@ -173,7 +177,7 @@ def counterfactual_rows(
                 "observation.state": ka.robot_state.tolist(),
                 "observation.task_state": ka.task_state.tolist(),
                 "action": action.tolist(),
-                "action_work": work,
+                **labels,
                 "arm_motion": motion_len,
                 "n_steps": steps,
                 "collided": collided,

@@ -48,6 +48,7 @@ import pandas as pd
 import pyarrow as pa
 from sklearn.cluster import HDBSCAN
 
+from eril import measures
 from eril.data import schema
 from eril.data.dataset import load_key_actions
 from eril.data.schema import DatasetError
@@ -67,6 +68,9 @@ class FilterConfig:
     spread_floor_work: float = 0.5  # J
     spread_floor_excess: float = 0.05  # rad
     use_excess_motion: bool = True  # the detour measure as a third coordinate (see excess_motion)
+    # The energy measure clustered with the arm motion (eril.measures; the paper's: work). Its
+    # spread floor is spread_floor_work (every measure is in J).
+    measure: str = measures.DEFAULT_MEASURE
 
 
 def _robust_scale(
@@ -159,9 +163,11 @@ def flag_atypical(frame: pd.DataFrame, config: FilterConfig | None = None) -> tu
     """The ``atypical`` flag of every row of a key-action frame, and the parameters per task and waypoint.
 
     Only successful demos' own rows are clustered (grouped by task and waypoint); all other
-    rows (failed demos, counterfactual executions) are False.
+    rows (failed demos, counterfactual executions) are False. The energy coordinate is
+    ``config.measure``'s column.
     """
     config = config or FilterConfig()
+    label = measures.require_column(frame, config.measure)
     flags = pd.Series(False, index=frame.index)
     expert = frame["episode_success"].astype(bool)
     if "counterfactual" in frame.columns:
@@ -172,7 +178,7 @@ def flag_atypical(frame: pd.DataFrame, config: FilterConfig | None = None) -> tu
     for (task, waypoint), rows in frame[expert].groupby(["task", "waypoint"], sort=True):
         mask, p = atypical_mask(
             rows["arm_motion"].to_numpy(),
-            rows["action_work"].to_numpy(),
+            rows[label].to_numpy(),
             config,
             None if excess is None else excess[rows.index].to_numpy(),
         )
@@ -181,7 +187,9 @@ def flag_atypical(frame: pd.DataFrame, config: FilterConfig | None = None) -> tu
     return flags, params
 
 
-def _plot(path: Path, task: str, motion: np.ndarray, work: np.ndarray, atypical: np.ndarray) -> None:
+def _plot(
+    path: Path, task: str, motion: np.ndarray, work: np.ndarray, atypical: np.ndarray, measure: str = "work"
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -191,7 +199,7 @@ def _plot(path: Path, task: str, motion: np.ndarray, work: np.ndarray, atypical:
     ax.scatter(motion[~atypical], work[~atypical], s=8, c="tab:blue", label=f"kept ({(~atypical).sum()})")
     ax.scatter(motion[atypical], work[atypical], s=18, c="tab:red", marker="x", label=f"atypical ({atypical.sum()})")
     ax.set_xlabel("arm motion [rad]")
-    ax.set_ylabel("action work E_act [J]")
+    ax.set_ylabel("action work E_act [J]" if measure == "work" else f"{measure} [{measures.get(measure).unit}]")
     ax.set_title(f"{task}: HDBSCAN filtering")
     ax.legend(loc="upper left")
     fig.tight_layout()
@@ -222,8 +230,10 @@ def filter_dataset(root: str | Path, config: FilterConfig | None = None, plots: 
         raise ConfigError(f"--min-samples must be at least 1, got {config.min_samples}")
     if not config.max_deviation > 0:
         raise ConfigError(f"max_deviation must be positive, got {config.max_deviation}")
+    measures.get(config.measure)  # an unknown name fails here, with the measures listed
     root = Path(root)
     frame = load_key_actions(root)
+    label = measures.require_column(frame, config.measure, root)
     if "counterfactual" not in frame.columns:
         frame["counterfactual"] = False
     for task, rows in frame.groupby("task", sort=True):
@@ -249,13 +259,15 @@ def filter_dataset(root: str | Path, config: FilterConfig | None = None, plots: 
                 root / "plots" / f"filter_{task}.png",
                 task,
                 ok["arm_motion"].to_numpy(),
-                ok["action_work"].to_numpy(),
+                ok[label].to_numpy(),
                 mask,
+                config.measure,
             )
     _write_column(root, frame)
     meta = {
         "method": "sklearn.cluster.HDBSCAN per (task, waypoint), noise beyond max_deviation robust spreads",
-        "space": ["arm_motion", "action_work", "excess_motion (rad, see excess_motion)"],
+        "space": ["arm_motion", label, "excess_motion (rad, see excess_motion)"],
+        "measure": config.measure,
         "config": asdict(config),
         "per_task": per_waypoint,
         "counts": {s["task"]: {"key_actions": s["key_actions"], "atypical": s["atypical"]} for s in summary},

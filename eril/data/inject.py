@@ -74,6 +74,8 @@ def _merge(first: ActionResult, second: ActionResult) -> ActionResult:
         np.concatenate([a.tau, b.tau]),
         np.concatenate([a.qd, b.qd]),
         np.concatenate([a.fingers, b.fingers]),
+        None if a.contact is None or b.contact is None else np.concatenate([a.contact, b.contact]),
+        a.dt,
     )
     return dataclasses.replace(
         second,

@@ -31,6 +31,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from eril import measures
 from eril.errors import ErilError, read_json_object
 from eril.resume import file_digest
 
@@ -60,7 +61,11 @@ KEY_ACTION_SCHEMA = pa.schema(
         ("observation.state", pa.list_(pa.float64(), STATE_DIM)),  # s_k at the start of the key action
         ("observation.task_state", pa.list_(pa.float64())),  # the task's low-dim object state
         ("action", pa.list_(pa.float64(), ACTION_DIM)),  # a_k
-        ("action_work", pa.float64()),  # E_act(k) [J]
+        ("action_work", pa.float64()),  # E_act(k) [J], the paper's work proxy
+        # Every other energy measure of the key action (eril.measures), one column each:
+        # action_positive_work, action_friction_loss, ... [J]. Datasets collected before a measure
+        # existed lack its column; the loaders accept them, --measure on them says to re-collect.
+        *[(m.column, pa.float64()) for m in measures.MEASURES.values() if m.column != "action_work"],
         ("arm_motion", pa.float64()),  # joint-space path length [rad]
         ("n_steps", pa.int32()),  # physics steps that executed the key action
         ("collided", pa.bool_()),

@@ -32,6 +32,7 @@ import pandas as pd
 import torch
 from pytorch_optimizer import Lamb
 
+from eril import measures
 from eril.early_stopping import EarlyStopping
 from eril.errors import ConfigError
 from eril.finetune.energy import predicted_work
@@ -66,6 +67,9 @@ class FinetuneConfig:
     # contact moves ignore_collisions). Measured: a 1-3 mm shift of a grasp or a drag, which the
     # term buys for ~1 % of predicted work, took reach_and_drag from 98 % to 0 % success.
     energy_on: str = "all"
+    # The energy measure being lowered (eril.measures): the frozen predictor must predict it, and
+    # per_waypoint takes its ranges from its column. The paper's: work.
+    measure: str = measures.DEFAULT_MEASURE
 
     def __post_init__(self) -> None:
         """Refuse settings that would fine-tune nonsense (``--lam nan``, ``--lam -100``, ``--max-epochs 0``)."""
@@ -73,6 +77,7 @@ class FinetuneConfig:
             raise ConfigError(f"--lam must be a finite number >= 0 (the paper: 10), got {self.lam!r}")
         if self.formulation not in FORMULATIONS:
             raise ConfigError(f"unknown fine-tuning formulation {self.formulation!r}; choose from {list(FORMULATIONS)}")
+        measures.get(self.measure)  # an unknown name fails here, with the measures listed
         if self.energy_on not in ("all", "free_space"):
             raise ConfigError(f"--energy-on must be 'all' or 'free_space', got {self.energy_on!r}")
         for name in ("budget", "dual_lr"):
@@ -89,9 +94,10 @@ class FinetuneConfig:
             if not 0 <= getattr(self, name) < 1:
                 raise ConfigError(f"fine-tuning {name} must be in [0, 1), got {getattr(self, name)!r}")
 
-def work_range_per_k(rows: pd.DataFrame, max_k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """E_min[k], E_max[k] [J]: the measured work range of each key-action index (all executions)."""
-    work = rows["action_work"].to_numpy(dtype=np.float64)
+def work_range_per_k(rows: pd.DataFrame, max_k: int, label: str = "action_work") -> tuple[torch.Tensor, torch.Tensor]:
+    """E_min[k], E_max[k] [J]: the measured range of the ``label`` column for each key-action index
+    (all executions)."""
+    work = rows[label].to_numpy(dtype=np.float64)
     k = rows["k"].to_numpy()
     finite = np.isfinite(work)
     lo, hi = np.full(max_k, np.nan), np.full(max_k, np.nan)
@@ -111,7 +117,7 @@ class _Objective:
     def __init__(self, predictor: EnergyPredictor, config: FinetuneConfig, rows: pd.DataFrame, max_k: int):
         self.predictor, self.config = predictor, config
         if config.formulation == "per_waypoint":
-            self.lo, self.hi = work_range_per_k(rows, max_k)
+            self.lo, self.hi = work_range_per_k(rows, max_k, measures.require_column(rows, config.measure))
 
     def __call__(self, output, batch) -> torch.Tensor:
         if self.config.formulation == "per_waypoint":

@@ -13,8 +13,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from eril import measures
 from eril.data.dataset import load_key_actions
-from eril.errors import ErilError
+from eril.errors import ConfigError, ErilError
 from eril.finetune.finetune import FinetuneConfig, finetune_policy
 from eril.policy.checkpoint import load_policy, save_policy
 from eril.predictor.checkpoint import load_predictor, read_config
@@ -30,6 +31,13 @@ class CheckpointTaskError(ErilError):
 def checkpoint_digest(directory: Path) -> str:
     """sha256 over a checkpoint's weights and config.json: its identity, wherever it lives."""
     return file_digest(directory / "model.safetensors") + ":" + file_digest(directory / "config.json")
+
+
+def predictor_measure(meta: dict) -> str:
+    """The energy measure a predictor checkpoint predicts (config.json ``train.measure``; the
+    paper's work for checkpoints made before measures existed)."""
+    train = meta.get("train")
+    return train.get("measure", measures.DEFAULT_MEASURE) if isinstance(train, dict) else measures.DEFAULT_MEASURE
 
 
 def finetune_task(
@@ -51,9 +59,15 @@ def finetune_task(
             f"{pretrained}: this policy was trained for {policy_meta.get('task')!r}, not {task!r}; "
             f"use the pretrained policy of {task!r}"
         )
-    predictor, _ = load_predictor(predictor_dir, task=task)
+    predictor, predictor_meta = load_predictor(predictor_dir, task=task)
+    predicts = predictor_measure(predictor_meta)
+    if predicts != config.measure:
+        raise ConfigError(
+            f"{predictor_dir} predicts the measure {predicts!r}, fine-tuning was asked to lower {config.measure!r}: "
+            f"pass --measure {predicts}, or train a predictor with `eril train-predictor --measure {config.measure}`"
+        )
     key = {
-        "finetune_config": asdict(config),
+        "finetune_config": measures.resume_settings(asdict(config)),
         "data": frame_fingerprint(rows),
         "pretrained_digest": checkpoint_digest(Path(pretrained)),
         "predictor_digest": checkpoint_digest(Path(predictor_dir)),
@@ -80,6 +94,7 @@ def finetune_policies(
     config = config or FinetuneConfig()
     out = Path(out)
     frame = load_key_actions(dataset, tasks)
+    measures.require_column(frame, config.measure, dataset)
     tasks = tasks or sorted(frame["task"].unique())
     rows = []
     for task in tqdm(tasks, desc=f"fine-tuning (lambda={config.lam:g})", leave=False):

@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from eril import measures
 from eril.errors import ErilError
 from eril.predictor.model import EnergyPredictor
 from eril.predictor.train import PredictorConfig, split_episodes
@@ -92,12 +93,15 @@ def _predict(model: EnergyPredictor, rows: pd.DataFrame) -> np.ndarray:
         return model(state, action, k).numpy()
 
 
-def ranking_accuracy(rows: pd.DataFrame, predicted: np.ndarray, tie_J: float) -> tuple[float, int]:
-    """Share of same-state action pairs (measured |dE| > tie_J) that the prediction orders right."""
+def ranking_accuracy(
+    rows: pd.DataFrame, predicted: np.ndarray, tie_J: float, label: str = "action_work"
+) -> tuple[float, int]:
+    """Share of same-state action pairs (measured |dE| > tie_J, E the ``label`` column) that the
+    prediction orders right."""
     rows = rows.assign(_pred=predicted)
     right = total = 0
     for _, group in rows.groupby(["episode", "k"]):
-        work, pred = group["action_work"].to_numpy(), group["_pred"].to_numpy()
+        work, pred = group[label].to_numpy(), group["_pred"].to_numpy()
         i, j = np.triu_indices(len(work), 1)
         sel = np.abs(work[i] - work[j]) > tie_J
         right += int((np.sign(work[i] - work[j]) == np.sign(pred[i] - pred[j]))[sel].sum())
@@ -117,21 +121,23 @@ def _size_label(perturbation: np.ndarray) -> str:
 
 
 def held_out_rows(frame: pd.DataFrame, task: str, config: PredictorConfig) -> pd.DataFrame:
-    """The rows of the predictor's test episodes of ``task`` with a finite work label."""
+    """The rows of the predictor's test episodes of ``task`` with a finite label (its measure)."""
+    label = measures.require_column(frame, config.measure)
     rows = frame[(frame["task"] == task) & frame["episode_success"].astype(bool)]
     split = split_episodes(rows["episode"].to_numpy(), config, task)
     rows = rows[rows["episode"].isin(split.test)]
-    return rows[np.isfinite(rows["action_work"].to_numpy(dtype=np.float64))]
+    return rows[np.isfinite(rows[label].to_numpy(dtype=np.float64))]
 
 
-def dataset_metrics(model: EnergyPredictor, rows: pd.DataFrame, tie_J: float) -> dict:
-    """MAE by row kind and perturbation size, and ranking accuracy, on held-out rows."""
+def dataset_metrics(model: EnergyPredictor, rows: pd.DataFrame, tie_J: float, label: str = "action_work") -> dict:
+    """MAE by row kind and perturbation size, and ranking accuracy, on held-out rows (``label``: the
+    column the predictor learned)."""
     if "counterfactual" not in rows.columns or not rows["counterfactual"].any():
         raise ErilError(
             "the dataset has no counterfactual rows: collect it with `eril collect --counterfactuals K` to probe"
         )
     predicted = _predict(model, rows)
-    error = np.abs(predicted - rows["action_work"].to_numpy())
+    error = np.abs(predicted - rows[label].to_numpy())
     cf = rows["counterfactual"].to_numpy(dtype=bool)
     perturbation = np.stack(rows["perturbation"].to_numpy())
     reference = cf & (np.abs(perturbation).sum(axis=1) == 0)
@@ -145,12 +151,22 @@ def dataset_metrics(model: EnergyPredictor, rows: pd.DataFrame, tie_J: float) ->
     near = perturbed & np.array([lbl in ("2 cm", "10 deg", "2 cm + 10 deg") for lbl in labels])
     out["mae_2cm_10deg_J"] = float(error[near].mean()) if near.any() else float("nan")
     executed_alike = rows[cf]  # reference + perturbed: executed the same way from the same snapshot
-    out["ranking_accuracy"], out["ranked_pairs"] = ranking_accuracy(executed_alike, predicted[cf], tie_J)
+    out["ranking_accuracy"], out["ranked_pairs"] = ranking_accuracy(executed_alike, predicted[cf], tie_J, label)
     return out
 
 
-def gradient_metrics(model: EnergyPredictor, task: str, rows: pd.DataFrame, config: ProbeConfig) -> dict:
-    """Execute gradient and random steps from held-out demo states in the simulator (see the module doc)."""
+def gradient_metrics(
+    model: EnergyPredictor,
+    task: str,
+    rows: pd.DataFrame,
+    config: ProbeConfig,
+    measure: str = measures.DEFAULT_MEASURE,
+    params: object = None,
+) -> dict:
+    """Execute gradient and random steps from held-out demo states in the simulator (see the module doc).
+
+    Each execution is measured with ``measure`` (constants ``params``), the predictor's label."""
+    meter = measures.get(measure)
     from eril.data.counterfactuals import SnapshotRecorder
     from eril.sim import snapshot
     from eril.tasks.demo import DemoRunner
@@ -188,7 +204,7 @@ def gradient_metrics(model: EnergyPredictor, task: str, rows: pd.DataFrame, conf
                 snapshot.restore(sim, recorder.snapshots[ka.k], runner.task)
                 try:
                     result = sim.execute(a[0].double().numpy(), should_stop=lambda: runner.task.success(sim))
-                    measured.append(result.work)
+                    measured.append(meter(result.trace, params))
                 except ErilError:  # IK, planning, timing, physics: the step cannot be executed
                     measured.append(float("nan"))
             if not all(np.isfinite(measured)):
@@ -214,13 +230,16 @@ def gradient_metrics(model: EnergyPredictor, task: str, rows: pd.DataFrame, conf
     }
 
 
-def probe_task(model: EnergyPredictor, meta: dict, frame: pd.DataFrame, task: str, config: ProbeConfig) -> dict:
-    """Every probe figure of one task's predictor (its checkpoint's config.json is ``meta``)."""
+def probe_task(
+    model: EnergyPredictor, meta: dict, frame: pd.DataFrame, task: str, config: ProbeConfig, params: object = None
+) -> dict:
+    """Every probe figure of one task's predictor (its checkpoint's config.json is ``meta``), on the
+    measure it predicts (constants ``params``, those the dataset was labelled with)."""
     train_config = PredictorConfig(**meta["train"]) if isinstance(meta.get("train"), dict) else PredictorConfig()
     rows = held_out_rows(frame, task, train_config)
-    out = dataset_metrics(model, rows, config.tie_J)
+    out = dataset_metrics(model, rows, config.tie_J, measures.get(train_config.measure).column)
     if config.states > 0:
-        out.update(gradient_metrics(model, task, rows, config))
+        out.update(gradient_metrics(model, task, rows, config, train_config.measure, params))
     return out
 
 
@@ -254,15 +273,18 @@ def probe_predictors(
     import json
 
     from eril.data.dataset import load_key_actions
+    from eril.data.schema import read_info
     from eril.predictor.checkpoint import load_predictor
 
     predictor_dir = Path(predictor_dir)
     frame = load_key_actions(dataset, tasks)
+    params = measures.dataset_params(read_info(dataset))
     tasks = tasks or sorted(frame["task"].unique())
     results = {}
     for task in tasks:
         model, meta = load_predictor(predictor_dir / task, task=task)
-        results[task] = probe_task(model, meta, frame, task, config)
+        measure = (meta.get("train") or {}).get("measure", measures.DEFAULT_MEASURE)
+        results[task] = probe_task(model, meta, frame, task, config, params.get(measure))
     table = probe_table(results)
     (predictor_dir / "probe.md").write_text(table)
     (predictor_dir / "probe.json").write_text(json.dumps(results, indent=1))

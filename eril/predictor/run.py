@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from eril import measures
 from eril.data.dataset import load_key_actions
 from eril.errors import ConfigError
 from eril.predictor.checkpoint import read_config, save_predictor
@@ -33,6 +34,8 @@ def validate_predictor_config(config: PredictorConfig) -> None:
     for name in ("lr", "huber_delta"):
         if name in values and not (math.isfinite(values[name]) and values[name] > 0):
             raise ConfigError(f"predictor {name} must be a finite number > 0, got {values[name]!r}")
+    if "measure" in values:
+        measures.get(values["measure"])  # an unknown name fails here, with the measures listed
     if "weight_decay" in values and not (math.isfinite(values["weight_decay"]) and values["weight_decay"] >= 0):
         raise ConfigError(f"predictor weight_decay must be finite and >= 0, got {values['weight_decay']!r}")
     val, test = values.get("val_fraction", 0.15), values.get("test_fraction", 0.15)
@@ -44,7 +47,7 @@ def validate_predictor_config(config: PredictorConfig) -> None:
 
 def predictor_key(rows, tasks: list[str], config: PredictorConfig) -> dict:
     """The resume key of a predictor: its settings, its tasks and the identity of its training rows."""
-    return {"train": asdict(config), "tasks": list(tasks), "data": frame_fingerprint(rows)}
+    return {"train": measures.resume_settings(asdict(config)), "tasks": list(tasks), "data": frame_fingerprint(rows)}
 
 
 def train_task_predictor(
@@ -71,7 +74,7 @@ def _train_variant(
 ) -> dict[str, dict]:
     variant = "filtered" if config.filtered else "unfiltered"
     if shared:
-        rows = pd.concat([task_rows(frame, t) for t in tasks])
+        rows = pd.concat([task_rows(frame, t, config.measure) for t in tasks])
         return train_task_predictor(
             rows, tasks, out / variant / "shared", config, f"shared predictor ({variant})", overwrite
         )
@@ -79,7 +82,12 @@ def _train_variant(
     for task in tqdm(tasks, desc=f"predictors ({variant})", leave=False):
         metrics.update(
             train_task_predictor(
-                task_rows(frame, task), [task], out / variant / task, config, f"{task} ({variant})", overwrite
+                task_rows(frame, task, config.measure),
+                [task],
+                out / variant / task,
+                config,
+                f"{task} ({variant})",
+                overwrite,
             )
         )
     return metrics
@@ -111,6 +119,7 @@ def train_predictors(
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} is a file, not a directory")
     frame = load_key_actions(dataset, tasks)
+    measures.require_column(frame, config.measure, dataset)  # before anything is trained or written
     tasks = tasks or sorted(frame["task"].unique())
     out.mkdir(parents=True, exist_ok=True)
     results = {"main": _train_variant(frame, tasks, out, config, shared=False, overwrite=overwrite)}
@@ -132,8 +141,9 @@ def train_predictors(
     main_name = "filtered" if config.filtered else "unfiltered"
     headers = ["Task", "MAE [J]", "Rel. [%]"]
     rows = accuracy_rows(results["main"])
+    of = "" if config.measure == measures.DEFAULT_MEASURE else f" of {config.measure}"
     (out / "table1.md").write_text(
-        f"Energy-predictor accuracy ({main_name} training), held-out test episodes\n\n"
+        f"Energy-predictor accuracy{of} ({main_name} training), held-out test episodes\n\n"
         + markdown_table(headers, rows, digits=3)
     )
     (out / "table1.tex").write_text(

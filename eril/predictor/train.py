@@ -17,6 +17,7 @@ import schedulefree
 import torch
 from torch import nn
 
+from eril import measures
 from eril.early_stopping import EarlyStopping
 from eril.errors import ErilError
 from eril.predictor.model import EnergyPredictor
@@ -46,6 +47,8 @@ class PredictorConfig:
     counterfactuals: bool = True
     seed: int = 0
     threads: int = 1  # torch CPU threads: one is fastest for an MLP this small
+    # The energy measure the predictor learns (eril.measures; the paper's: work, column action_work).
+    measure: str = measures.DEFAULT_MEASURE
 
 
 @dataclass
@@ -72,15 +75,17 @@ def split_episodes(episodes: np.ndarray, config: PredictorConfig, task: str) -> 
     )
 
 
-def task_rows(frame: pd.DataFrame, task: str) -> pd.DataFrame:
+def task_rows(frame: pd.DataFrame, task: str, measure: str = measures.DEFAULT_MEASURE) -> pd.DataFrame:
     """Successful key actions of one task (expert and executable counterfactual ones), validated.
 
     Counterfactual rows (``eril collect --counterfactuals K``) share their expert row's state and
     episode, so the split by episode keeps them on the same side: the predictor learns how work
-    changes with the action from them."""
+    changes with the action from them. ``measure``: the label (:mod:`eril.measures`) whose values
+    must be finite; DatasetError if the dataset was collected before it existed."""
     missing = [c for c in REQUIRED_COLUMNS if c not in frame.columns]
     if missing:
         raise PredictorError(f"the dataset lacks the columns {missing} that the predictor needs")
+    label = measures.require_column(frame, measure)
     rows = frame[(frame["task"] == task) & frame["episode_success"]]
     if rows.empty:
         raise PredictorError(f"task {task!r} has no successful key actions in the dataset")
@@ -88,18 +93,20 @@ def task_rows(frame: pd.DataFrame, task: str) -> pd.DataFrame:
         # A counterfactual action that could not be executed has no work label (NaN): a policy
         # issuing it fails its episode, which the regression cannot use; expert labels must be finite.
         counterfactual = rows["counterfactual"].astype(bool).to_numpy()
-        rows = rows[~counterfactual | np.isfinite(rows["action_work"].to_numpy(dtype=np.float64))]
+        rows = rows[~counterfactual | np.isfinite(rows[label].to_numpy(dtype=np.float64))]
     if "atypical" in rows.columns:
         rows = rows.assign(atypical=rows["atypical"].fillna(False).astype(bool))
-    work = rows["action_work"].to_numpy(dtype=np.float64)
+    work = rows[label].to_numpy(dtype=np.float64)
     if not np.all(np.isfinite(work)):
         bad = rows.loc[~np.isfinite(work), ["episode", "k"]].to_numpy().tolist()[:5]
-        raise PredictorError(f"task {task!r} has non-finite work labels (episode, k) = {bad}; re-collect them")
+        raise PredictorError(f"task {task!r} has non-finite {measure} labels (episode, k) = {bad}; re-collect them")
     return rows
 
 
-def tensors(rows: pd.DataFrame, task_index: dict[str, int] | None = None) -> tuple[torch.Tensor, ...]:
-    """(state, action, k, work, task_id) tensors of a set of key actions."""
+def tensors(
+    rows: pd.DataFrame, task_index: dict[str, int] | None = None, label: str = "action_work"
+) -> tuple[torch.Tensor, ...]:
+    """(state, action, k, work, task_id) tensors of a set of key actions; ``work`` is the ``label`` column [J]."""
     def stack(column: str, dim: int) -> torch.Tensor:
         values = rows[column].to_numpy()
         array = np.stack(values) if len(values) else np.zeros((0, dim))
@@ -107,7 +114,7 @@ def tensors(rows: pd.DataFrame, task_index: dict[str, int] | None = None) -> tup
 
     state, action = stack("observation.state", 21), stack("action", 9)
     k = torch.tensor(rows["k"].to_numpy(), dtype=torch.float32)
-    work = torch.tensor(rows["action_work"].to_numpy(), dtype=torch.float32)
+    work = torch.tensor(rows[label].to_numpy(), dtype=torch.float32)
     ids = [task_index[t] for t in rows["task"]] if task_index else [0] * len(rows)
     out = (state, action, k, work, torch.tensor(ids, dtype=torch.long))
     if "policy.features" in rows.columns:  # the internal-features ablation
@@ -138,7 +145,8 @@ class TrainResult:
 
 
 def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str], shared: bool = False) -> TrainResult:
-    """Train a predictor on the successful key actions of ``tasks`` and test it on held-out episodes.
+    """Train a predictor of ``config.measure`` on the successful key actions of ``tasks`` and test
+    it on held-out episodes (metrics named ``*_J`` are in the measure's unit, J for every measure).
 
     One task: the paper's per-task predictor. Several tasks with ``shared``: one model with a
     learned task embedding.
@@ -147,6 +155,7 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
         raise ValueError("several tasks need shared=True (or train one predictor per task)")
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
+    label = measures.get(config.measure).column
     task_index = {t: i for i, t in enumerate(tasks)} if shared else None
     parts = {"train": [], "val": [], "test": [], "test_all": [], "test_counterfactual": []}
     for task in tasks:
@@ -175,7 +184,7 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
         parts["test"].append(typical[typical["episode"].isin(split.test)])
         parts["test_all"].append(task_data[task_data["episode"].isin(split.test)])
     frames = {name: pd.concat(p) for name, p in parts.items()}
-    train, val = tensors(frames["train"], task_index), tensors(frames["val"], task_index)
+    train, val = tensors(frames["train"], task_index, label), tensors(frames["val"], task_index, label)
 
     extra_dim = train[5].shape[1] if len(train) > 5 else 0
     model = EnergyPredictor(
@@ -212,7 +221,7 @@ def train_predictor(rows: pd.DataFrame, config: PredictorConfig, tasks: list[str
     stopper.restore()
     metrics = {}
     for task in tasks:
-        pick = {name: tensors(f[f["task"] == task], task_index) for name, f in frames.items()}
+        pick = {name: tensors(f[f["task"] == task], task_index, label) for name, f in frames.items()}
         test_mae = mae(model, pick["test"])
         metrics[task] = {
             "mae_J": test_mae,

@@ -13,6 +13,8 @@ One function per table; each returns its Markdown section and writes ``<name>.md
   paper's 4 hardest / 4 easiest by filtered MAE.
 - Lambda sensitivity (table + success-vs-work plot), the internal-features ablation.
 - Data efficiency: the baseline's success against demos per task, with intervals (plot).
+- Energy measures: how the measures of :mod:`eril.measures` rank the dataset's key actions
+  against the paper's work (Spearman, per task; :mod:`eril.report.measures`).
 
 Every average names the tasks it covers. Headlines ("lowers work by X %") are printed only
 where the paired interval excludes 0; the quick run is labelled a smoke test throughout.
@@ -511,6 +513,19 @@ def data_efficiency_section(ctx: ReportContext) -> str:
     return md + f"\nEpisodes behind each average: {episodes}.\n\n![data efficiency](data_efficiency.png)\n"
 
 
+def measures_section(ctx: ReportContext) -> str:
+    """The energy measures' rank agreement over the run's dataset (cheap: one read, no training)."""
+    from eril.data.dataset import load_key_actions
+    from eril.data.schema import DatasetError
+    from eril.report.measures import agreement_section
+
+    try:
+        frame = load_key_actions(ctx.run.dataset, ctx.tasks)
+    except DatasetError:
+        return ""  # no dataset in this run directory (a report of copied evaluations)
+    return agreement_section(frame, ctx.report, f" ({SMOKE})" if ctx.quick else "")
+
+
 def run_section(ctx: ReportContext, timings: dict) -> str:
     lines = [f"- {k}: {v:.1f} s" for k, v in timings.items() if k.endswith("_s")]
     if timings.get("evaluate_s") and timings.get("evaluate_episodes"):
@@ -543,6 +558,7 @@ def write_report(config, root: Path, timings: dict) -> Path:
         lambda_table(ctx),
         internal_table(ctx),
         data_efficiency_section(ctx),
+        measures_section(ctx),
         run_section(ctx, timings),
     ]
     shutil.copy(run.config, report / "reproduce_config.json")

@@ -36,6 +36,19 @@ class Gripper:
         self._body_geoms = {
             name: np.flatnonzero(self.model.geom_bodyid == body) for name, body in scene.graspable_bodies.items()
         }
+        # A graspable body without a free joint on its way to the world is part of a mechanism
+        # (a drawer, a tap handle): holding it, the hand pushes or pulls against its surroundings.
+        self._mechanism = {name: not self._floats(body) for name, body in scene.graspable_bodies.items()}
+
+    def _floats(self, body: int) -> bool:
+        """Whether ``body`` or one of its ancestors has a free joint (a loose object)."""
+        m = self.model
+        while body > 0:
+            adr, num = m.body_jntadr[body], m.body_jntnum[body]
+            if num and (m.jnt_type[adr : adr + num] == mujoco.mjtJoint.mjJNT_FREE).any():
+                return True
+            body = m.body_parentid[body]
+        return False
 
     @property
     def held(self) -> list[str]:
@@ -49,7 +62,9 @@ class Gripper:
 
     def sync_held(self) -> None:
         """Tell the tracker which geoms move with the hand (after ``held`` changed)."""
-        self.tracker.set_held_geoms([self._body_geoms[name] for name in self._held])
+        self.tracker.set_held_geoms(
+            [self._body_geoms[name] for name in self._held], mechanism=any(self._mechanism[n] for n in self._held)
+        )
 
     def release_all_welds(self) -> None:
         """Deactivate every grasp weld; nothing is held (reset)."""

@@ -4,8 +4,10 @@ The tracker steps MuJoCo along a time-parameterised joint path (the controller i
 velocity feed-forward + gravity compensation, lives in the model: see :mod:`eril.robot.panda`),
 and at every physics step records tau = ``qfrc_actuator`` and q of the 7 arm joints (the meter),
 so that E_act(k) (paper Eq. 3) is exact for the steps that execute a key action. It also
-watches for arm contacts with the environment, calls the per-tick hooks and stops a motion
-early when asked.
+watches for contacts with the environment (every ``collision_check_every`` steps: the arm's,
+which mark a key action ``collided``, and the robot's or a held object's, which the meter
+records per step for the contact-phase measures of :mod:`eril.measures`), calls the per-tick
+hooks and stops a motion early when asked.
 """
 
 from __future__ import annotations
@@ -41,22 +43,29 @@ class ExecutionStats:
 
 @dataclass
 class StepTrace:
-    """Per-physics-step record of one key action (T steps)."""
+    """Per-physics-step record of one key action (T steps): what every energy measure reads."""
 
     q: np.ndarray  # (T + 1, 7) arm joint angles [rad], q[0] before the first step
     tau: np.ndarray  # (T, 7) arm motor torque [Nm], gravity support included
     qd: np.ndarray  # (T, 7) arm joint velocities [rad/s] after each step
     fingers: np.ndarray  # (T, 2) finger openings [m] after each step
+    # (T,) the robot (arm, hand, fingers) or a held object touches something that is neither, or
+    # the hand holds part of a mechanism (a drawer, a tap): sampled every collision_check_every
+    # steps, held until the next sample. None: not recorded.
+    contact: np.ndarray | None = None
+    dt: float = 0.002  # s, the physics step
 
 
 class Meter:
     """Preallocated per-step buffers that the tracking loop writes into."""
 
-    def __init__(self, capacity: int = 4096):
+    def __init__(self, capacity: int = 4096, dt: float = 0.002):
         self.q = np.zeros((capacity + 1, 7))
         self.tau = np.zeros((capacity, 7))
         self.qd = np.zeros((capacity, 7))
         self.fingers = np.zeros((capacity, 2))
+        self.contact = np.zeros(capacity, dtype=bool)
+        self.dt = dt
         self.n = 0
 
     def start(self, q0: np.ndarray) -> None:
@@ -68,9 +77,9 @@ class Meter:
         if need <= len(self.tau):
             return
         cap = max(need, 2 * len(self.tau))
-        for name in ("tau", "qd", "fingers"):
+        for name in ("tau", "qd", "fingers", "contact"):
             old = getattr(self, name)
-            new = np.zeros((cap, old.shape[1]))
+            new = np.zeros((cap, *old.shape[1:]), dtype=old.dtype)
             new[: self.n] = old[: self.n]
             setattr(self, name, new)
         q = np.zeros((cap + 1, 7))
@@ -79,7 +88,14 @@ class Meter:
 
     def trace(self) -> StepTrace:
         n = self.n
-        return StepTrace(self.q[: n + 1].copy(), self.tau[:n].copy(), self.qd[:n].copy(), self.fingers[:n].copy())
+        return StepTrace(
+            self.q[: n + 1].copy(),
+            self.tau[:n].copy(),
+            self.qd[:n].copy(),
+            self.fingers[:n].copy(),
+            self.contact[:n].copy(),
+            self.dt,
+        )
 
 
 class Tracker:
@@ -90,7 +106,7 @@ class Tracker:
         self.data = data
         self.config = config
         self.stats = stats
-        self.meter = Meter()
+        self.meter = Meter(dt=float(self.model.opt.timestep))
         self.collided = False  # an arm link touched the environment since the last reset_contacts()
         # Called every control tick (0.05 s): ``task_tick`` first (a task that monitors events),
         # then ``on_tick`` (videos, viewers, loggers).
@@ -104,8 +120,12 @@ class Tracker:
         self._robot_or_held = np.zeros(self.model.ngeom, dtype=bool)
         self.set_held_geoms([])
 
-    def set_held_geoms(self, geoms: list[np.ndarray]) -> None:
-        """Geoms that move with the robot (held objects): touching them is no collision."""
+    def set_held_geoms(self, geoms: list[np.ndarray], mechanism: bool = False) -> None:
+        """Geoms that move with the robot (held objects): touching them is no collision.
+
+        ``mechanism``: a held body is part of a mechanism (a drawer, a tap): the robot is in
+        contact with its surroundings through it for as long as it holds it."""
+        self._holds_mechanism = mechanism
         self._robot_or_held[:] = False
         self._robot_or_held[self._robot_geoms] = True
         for g in geoms:
@@ -119,7 +139,8 @@ class Tracker:
         ctrl_arm = d.ctrl[0:14]  # [q_ref, qd_ref]: one contiguous view, one copy per step
         reference = np.concatenate([q_ref, qd_ref], axis=1)
         qpos_arm, qpos_fingers, qvel_arm, tau_arm = d.qpos[0:7], d.qpos[7:9], d.qvel[0:7], d.qfrc_actuator[0:7]
-        q_buf, tau_buf, qd_buf, f_buf = meter.q, meter.tau, meter.qd, meter.fingers
+        q_buf, tau_buf, qd_buf, f_buf, c_buf = meter.q, meter.tau, meter.qd, meter.fingers, meter.contact
+        touching = False
         check_every = self.config.collision_check_every
         n0 = meter.n
         bad_qacc = mujoco.mjtWarning.mjWARN_BADQACC
@@ -135,8 +156,9 @@ class Tracker:
             q_buf[k + 1] = qpos_arm
             qd_buf[k] = qvel_arm
             f_buf[k] = qpos_fingers
-            if i % check_every == 0 and d.ncon:
-                self._check_arm_contacts()
+            if i % check_every == 0:
+                touching = (bool(d.ncon) and self._check_contacts()) or self._holds_mechanism
+            c_buf[k] = touching
             if (i + 1) % TICK_STEPS == 0:
                 if self.task_tick is not None:
                     self.task_tick()
@@ -171,9 +193,15 @@ class Tracker:
             if np.abs(self.data.qvel[:7]).max() < self.config.settle_velocity:
                 break
 
-    def _check_arm_contacts(self) -> None:
+    def _check_contacts(self) -> bool:
+        """Whether the robot or a held object touches anything else; marks ``collided`` if an
+        arm link (fingers excluded) is among them."""
         geoms = self.data.contact.geom[: self.data.ncon]
-        arm0, arm1 = self._arm_geom[geoms[:, 0]], self._arm_geom[geoms[:, 1]]
         own0, own1 = self._robot_or_held[geoms[:, 0]], self._robot_or_held[geoms[:, 1]]
+        touching = own0 != own1
+        if not touching.any():
+            return False
+        arm0, arm1 = self._arm_geom[geoms[:, 0]], self._arm_geom[geoms[:, 1]]
         if np.any((arm0 & ~own1) | (arm1 & ~own0)):
             self.collided = True
+        return True
