@@ -115,6 +115,18 @@ def _cmd_measures(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from eril.data.export import ExportConfig, export_dataset
+    from eril.tasks.registry import parse_task_list
+
+    tasks = parse_task_list(args.tasks) if args.tasks else None
+    infos = export_dataset(ExportConfig(dataset=args.dataset, out=args.out, format=args.format, tasks=tasks))
+    for task, info in infos.items():
+        print(f"{Path(args.out) / task}: {info['total_episodes']} episodes, {info['total_frames']} frames")
+    print(f"LeRobot {infos and next(iter(infos.values()))['codebase_version']} datasets in {args.out}/<task>")
+    return 0
+
+
 def _cmd_filter(args: argparse.Namespace) -> int:
     from eril.data.filtering import FilterConfig, filter_dataset
 
@@ -389,6 +401,12 @@ def build_parser() -> argparse.ArgumentParser:
     insp.add_argument("dataset")
     _add_measure(insp, "of the per-key-action columns")
     insp.set_defaults(func=_cmd_inspect)
+    exp = sub.add_parser("export", help="write a dataset in another format: LeRobot v3.0, one dataset per task")
+    exp.add_argument("dataset")
+    exp.add_argument("--format", default="lerobot", help="output format (lerobot: LeRobotDataset v3.0)")
+    exp.add_argument("--out", required=True, help="directory; each task goes to <out>/<task>")
+    exp.add_argument("--tasks", default=None, help="'all' or comma-separated names (default: all in the dataset)")
+    exp.set_defaults(func=_cmd_export)
     meas = sub.add_parser(
         "measures", help="the energy measures; with a dataset: how they agree (Spearman rank correlation per task)"
     )
