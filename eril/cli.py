@@ -79,6 +79,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         shard_size=args.shard_size,
         counterfactuals=args.counterfactuals,
         measure_params=_measure_params(args.measure_params),
+        backend=args.backend,
+        address=args.address,
     )
     summary = collect(config, command=" ".join(["eril", *sys.argv[1:]]))
     print(
@@ -123,7 +125,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     infos = export_dataset(ExportConfig(dataset=args.dataset, out=args.out, format=args.format, tasks=tasks))
     for task, info in infos.items():
         print(f"{Path(args.out) / task}: {info['total_episodes']} episodes, {info['total_frames']} frames")
-    print(f"LeRobot {infos and next(iter(infos.values()))['codebase_version']} datasets in {args.out}/<task>")
+    print(f"LeRobot v3.0 datasets in {args.out}/<task>")
     return 0
 
 
@@ -239,6 +241,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         workers=args.workers,
         out=args.out,
         videos=args.videos,
+        backend=args.backend,
+        address=args.address,
     )
     print((Path(args.out) / "table.md").read_text())
     agg = info["aggregated"]
@@ -345,6 +349,17 @@ def _add_measure(parser: argparse.ArgumentParser, what: str) -> None:
     )
 
 
+def _add_backend(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--backend",
+        default="local",
+        metavar="NAME",
+        help="where work units run: local (a process pool of --workers, the default) or ray (a local Ray instance "
+        "of --workers CPUs, or the cluster at --address; pip install -e '.[ray]'); the same results either way",
+    )
+    parser.add_argument("--address", default=None, help="ray: address of an existing cluster (e.g. auto, ray://host:10001)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eril", description="Energy-regularised imitation learning (MuJoCo Panda).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -390,6 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
         help='JSON constants of the energy measures, e.g. {"copper_loss": {"resistance_ohm": [7 values]}} '
         "(default: the documented assumptions in eril/measures.py; recorded in meta/info.json)",
     )
+    _add_backend(col)
     col.set_defaults(func=_cmd_collect)
     filt = sub.add_parser("filter", help="flag atypical key actions with HDBSCAN (adds an 'atypical' column)")
     filt.add_argument("dataset")
@@ -499,6 +515,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--out", required=True)
     ev.add_argument("--videos", type=int, default=0, help="record the first N episodes per task as MP4 (out/videos)")
+    _add_backend(ev)
     ev.set_defaults(func=_cmd_evaluate)
     diag = sub.add_parser(
         "diagnose", help="where policies depart from the scripted expert: error per key action, cause per failure"

@@ -1,7 +1,8 @@
 """``eril collect``: scripted demos of the tasks, labelled with their measured work, on disk.
 
 Episodes are independent and seeded by (collection seed, task, episode index), so any number
-of worker processes writes the same dataset. Work is split into shards of ``shard_size``
+of worker processes, here or on a Ray cluster (:mod:`eril.parallel`, ``--backend ray``), writes
+the same dataset: workers collect shards, this process writes them. Work is split into shards of ``shard_size``
 episodes of one task; a worker writes a shard's files atomically (temporary file + rename),
 then its manifest (episode range, row counts, sha256 of each file), and a shard is complete
 when its manifest and files agree (:func:`eril.data.schema.verify_shard`). Running the same
@@ -22,7 +23,6 @@ import fcntl
 import hashlib
 import io
 import json
-import multiprocessing as mp
 import os
 import platform
 import sys
@@ -40,6 +40,7 @@ from eril.data import schema
 from eril.data.counterfactuals import SnapshotRecorder, counterfactual_rows
 from eril.data.keyframes import keypoint_discovery, tick_frames
 from eril.data.schema import DatasetError
+from eril.parallel import ParallelConfig, run_units
 from eril.tasks.demo import DemoRecord, DemoRunner
 from eril.tasks.registry import task_class
 
@@ -51,6 +52,8 @@ class CollectConfig:
     out: str
     workers: int = 1
     seed: int = 0
+    backend: str = "local"  # where shards run (eril.parallel): a local process pool, or "ray"
+    address: str | None = None  # ray: the cluster's address; None: a local Ray instance with `workers` CPUs
     cameras: list[str] = field(default_factory=list)
     shard_size: int = 10
     max_attempts: int = 10
@@ -80,10 +83,15 @@ class CollectConfig:
         if len(set(self.cameras)) != len(self.cameras):
             raise DatasetError(f"--cameras names a camera twice: {self.cameras}")
         measures.parse_params(self.measure_params)
+        self.parallel()
+
+    def parallel(self) -> ParallelConfig:
+        """Where the shards run (ConfigError for an unknown backend, or Ray not installed)."""
+        return ParallelConfig(self.backend, self.workers, self.address)
 
     def settings(self) -> dict:
         """What must match for a resumed collection to be the same collection."""
-        out = {k: v for k, v in asdict(self).items() if k not in ("out", "workers")}
+        out = {k: v for k, v in asdict(self).items() if k not in ("out", "workers", "backend", "address")}
         if not self.counterfactuals:  # a collection without them is what collections were before the option
             del out["counterfactuals"]
         if not self.measure_params:  # the default constants: what collections were before the option
@@ -215,10 +223,21 @@ def _episode_rows(
 _RUNNERS: dict[str, DemoRunner] = {}
 
 
-def run_shard(job: tuple[CollectConfig, str, int, int]) -> tuple[str, int, int, int, int]:
-    """Run and write one shard; returns (task, start, end, successes, physics steps)."""
+@dataclass
+class Shard:
+    """One collected shard, ready to be written: its tables by kind (data, images, episodes)."""
+
+    task: str
+    start: int
+    end: int
+    tables: dict[str, pa.Table]
+    successes: int
+    steps: int  # physics steps
+
+
+def collect_shard(job: tuple[CollectConfig, str, int, int]) -> Shard:
+    """Run the episodes of one shard (a work unit: any process, any machine); nothing is written."""
     config, task, start, end = job
-    root = Path(config.out)
     params = measures.parse_params(config.measure_params)
     runner = _RUNNERS.get(task)
     if runner is None:
@@ -274,14 +293,31 @@ def run_shard(job: tuple[CollectConfig, str, int, int]) -> tuple[str, int, int, 
     finally:
         if rig is not None:
             rig.close()
-    name = schema.shard_name(start, end)
-    _write_atomic(pa.Table.from_pydict(columns, schema=schema.KEY_ACTION_SCHEMA), root / "data" / task / name)
+    tables = {"data": pa.Table.from_pydict(columns, schema=schema.KEY_ACTION_SCHEMA)}
     if config.cameras:
-        _write_atomic(pa.Table.from_pydict(images, schema=schema.IMAGE_SCHEMA), root / "images" / task / name)
-    _write_atomic(pa.Table.from_pydict(episodes, schema=schema.EPISODE_SCHEMA), root / "episodes" / task / name)
+        tables["images"] = pa.Table.from_pydict(images, schema=schema.IMAGE_SCHEMA)
+    tables["episodes"] = pa.Table.from_pydict(episodes, schema=schema.EPISODE_SCHEMA)
+    return Shard(task, start, end, tables, successes, steps)
+
+
+def write_shard(root: Path, shard: Shard) -> None:
+    """Write a collected shard's files atomically, then its manifest (which marks it complete)."""
+    name = schema.shard_name(shard.start, shard.end)
+    for kind, table in shard.tables.items():  # data, images, episodes: the episodes file last
+        _write_atomic(table, root / kind / shard.task / name)
     # Last: the manifest (rows and sha256 of the files above) marks the shard complete.
-    schema.write_manifest(root, task, start, end, shard_kinds(config))
-    return task, start, end, successes, steps
+    schema.write_manifest(root, shard.task, shard.start, shard.end, tuple(shard.tables))
+
+
+def run_shard(job: tuple[CollectConfig, str, int, int]) -> tuple[str, int, int, int, int]:
+    """Run and write one shard; returns (task, start, end, successes, physics steps)."""
+    shard = collect_shard(job)
+    write_shard(Path(job[0].out), shard)
+    return shard.task, shard.start, shard.end, shard.successes, shard.steps
+
+
+def _describe_shard(job: tuple[CollectConfig, str, int, int]) -> str:
+    return f"{job[1]} episodes {job[2]}..{job[3] - 1}"
 
 
 def _info(config: CollectConfig, command: str) -> dict:
@@ -431,23 +467,14 @@ def collect(config: CollectConfig, command: str = "") -> dict:
         jobs = [(config, *s) for s in pending]
         start_time = time.perf_counter()
         steps = 0
+        parallel = config.parallel()
         with tqdm(total=total_eps, initial=done_eps, unit="episode", desc="collect", dynamic_ncols=True) as bar:
-            if config.workers <= 1 or len(jobs) <= 1:
-                results = map(run_shard, jobs)
-                pool = None
-            else:
-                # spawn: fresh interpreters, no GL context or OMPL state shared with the parent
-                pool = mp.get_context("spawn").Pool(min(config.workers, len(jobs)), initializer=_worker_init)
-                results = pool.imap_unordered(run_shard, jobs)
-            try:
-                for task, start, end, _ok, n in results:
-                    steps += n
-                    bar.update(end - start)
-                    bar.set_postfix(task=task)
-            finally:
-                if pool is not None:
-                    pool.terminate()
-                    pool.join()
+            # Workers collect; this process writes (a Ray worker may be on another machine).
+            for shard in run_units(collect_shard, jobs, parallel, _worker_init, _describe_shard):
+                write_shard(root, shard)
+                steps += shard.steps
+                bar.update(shard.end - shard.start)
+                bar.set_postfix(task=shard.task)
         summary = _summary(
             root, info_path, info, total_eps, total_eps - done_eps, steps, time.perf_counter() - start_time
         )

@@ -12,7 +12,8 @@ which is what makes paired comparisons (:mod:`eril.evaluate.compare`) possible; 
 carries ``initial_state_sha256``, a digest of the scene at reset, to check it. The task enters
 the seed through a stable hash of its NAME (not its place in the registry), so adding a task
 reseeds no other. Episodes are split into units of
-a few episodes of one task; any number of worker processes gives the same results. With
+a few episodes of one task; any number of worker processes, here or on a Ray cluster
+(:mod:`eril.parallel`, ``--backend ray``), gives the same results. With
 ``out`` each finished unit is written atomically (temporary file + rename) to
 ``out/episodes/<task>/unit-<a>-<b>.json``, and a rerun skips finished units, so an
 interrupted evaluation resumes where it stopped. A unit read back must hold exactly the
@@ -27,7 +28,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing as mp
 import os
 import time
 from dataclasses import asdict, dataclass, field, fields
@@ -41,6 +41,7 @@ from tqdm import tqdm
 import eril
 from eril.errors import ErilError
 from eril.evaluate import stats
+from eril.parallel import ParallelConfig, run_units
 from eril.policy.base import KeyframePolicy
 from eril.policy.checkpoint import load_policy
 from eril.tasks.env import TaskEnv
@@ -330,6 +331,10 @@ def policy_cameras(policy: KeyframePolicy) -> tuple[str, ...]:
     return tuple(getattr(policy, "cameras", ()) or ())
 
 
+def _describe_unit(job: UnitJob) -> str:
+    return f"{job.task} episodes {job.start}..{job.end - 1}"
+
+
 def run_unit(job: UnitJob) -> tuple[str, int, int, list[dict]]:
     """Roll out episodes [start, end) of one task; returns (task, start, end, records)."""
     directory = Path(job.policy_dir) / job.task
@@ -399,10 +404,16 @@ def evaluate(
     repeat: int = 0,
     unit_size: int = UNIT_SIZE,
     videos: int = 0,
+    backend: str = "local",
+    address: str | None = None,
 ) -> dict:
-    """Evaluate ``policy_dir/<task>/`` on ``episodes`` held-out episodes of each task; LeRobot's eval_info."""
+    """Evaluate ``policy_dir/<task>/`` on ``episodes`` held-out episodes of each task; LeRobot's eval_info.
+
+    ``backend``/``address``: where the units run (:mod:`eril.parallel`; a Ray cluster at ``address``),
+    with the same episodes, seeds and results whatever the backend."""
     if episodes < 1:
         raise EvaluationError(f"--episodes must be at least 1, got {episodes}")
+    parallel = ParallelConfig(backend, workers, address)
     policy_dir = Path(policy_dir).resolve()
     for task in tasks:
         task_class(task)  # unknown names fail here, with the valid ones listed
@@ -437,16 +448,8 @@ def evaluate(
     start_time = time.perf_counter()
     with tqdm(total=total, initial=done, unit="episode", desc="evaluate", dynamic_ncols=True) as bar:
         threads = torch.get_num_threads()
-        if workers <= 1:
-            _worker_init()
-            results = map(run_unit, pending)
-            pool = None
-        else:
-            # spawn: fresh interpreters, no GL context or OMPL state shared with the parent
-            pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init)
-            results = pool.imap_unordered(run_unit, pending)
         try:
-            for task, a, b, unit_records in results:
+            for task, a, b, unit_records in run_units(run_unit, pending, parallel, _worker_init, _describe_unit):
                 if root is not None:
                     _write_json_atomic(
                         {"settings": settings[task], "episodes": unit_records}, unit_path(root, task, a, b)
@@ -456,9 +459,6 @@ def evaluate(
                 bar.set_postfix(task=task)
         finally:
             torch.set_num_threads(threads)
-            if pool is not None:
-                pool.terminate()
-                pool.join()
 
     per_episode = [r for task, a, _ in units for r in records[(task, a)]]
     summary = summarize([EpisodeResult(**r) for r in per_episode])
@@ -474,6 +474,7 @@ def evaluate(
             "repeat": repeat,
             "eval_seed": run_seed,
             "workers": workers,
+            **({"backend": backend} if backend != "local" else {}),
             "unit_size": unit_size,
             "checkpoint_sha256": {t: s["checkpoint_sha256"] for t, s in settings.items()},
             "eril_version": eril.__version__,
