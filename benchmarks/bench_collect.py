@@ -2,9 +2,10 @@
 in under 20 minutes with 2 workers).
 
 Run: python benchmarks/bench_collect.py [--tasks all] [--demos 10]
-Collects the same episodes twice into temporary directories, with 1 and with 2 workers, and
-prints wall time, episodes/s, physics steps/s, the scaling ratio, and the projected time for
-the paper's 100 demos per task.
+Collects the same episodes into temporary directories with 1 and with 2 workers (for each of
+``--backends local,ray``), and prints wall time, episodes/min, physics steps/s, the scaling
+ratio, whether the work labels are identical, and the projected time for the paper's 100 demos
+per task.
 
 With ``--counterfactuals 0,4,8``: one worker, the same episodes collected with K perturbed
 actions (and the expert action) re-executed from each key action's snapshot; prints
@@ -45,31 +46,35 @@ def main() -> None:
     parser.add_argument("--tasks", default="all")
     parser.add_argument("--demos", type=int, default=10)
     parser.add_argument("--counterfactuals", default="", help="comma-separated K values, e.g. 0,4,8")
+    parser.add_argument("--backends", default="local", help="comma-separated: local (the pool), ray")
     args = parser.parse_args()
     tasks = parse_task_list(args.tasks)
     if args.counterfactuals:
         counterfactual_cost(tasks, args.demos, [int(k) for k in args.counterfactuals.split(",")])
         return
-    results = {}
+    results, labels = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        for workers in (1, 2):
-            out = Path(tmp) / f"w{workers}"
-            config = CollectConfig(tasks=tasks, demos=args.demos, out=str(out), workers=workers, shard_size=5)
-            results[workers] = collect(config, command="bench")
-        same = (
-            load_key_actions(Path(tmp) / "w1")["action_work"].to_numpy().tobytes()
-            == load_key_actions(Path(tmp) / "w2")["action_work"].to_numpy().tobytes()
-        )
-    for workers, r in results.items():
+        for backend in args.backends.split(","):
+            for workers in (1, 2):
+                out = Path(tmp) / f"{backend}{workers}"
+                config = CollectConfig(
+                    tasks=tasks, demos=args.demos, out=str(out), workers=workers, shard_size=5, backend=backend
+                )
+                results[backend, workers] = collect(config, command="bench")
+                labels[backend, workers] = load_key_actions(out)["action_work"].to_numpy().tobytes()
+    same = len(set(labels.values())) == 1
+    for (backend, workers), r in results.items():
         print(
-            f"{workers} worker(s): {r['wall_s']:7.1f} s, {r['episodes'] / r['wall_s']:5.2f} episodes/s, "
-            f"{r['physics_steps'] / r['wall_s']:8.0f} physics steps/s, success {100 * r['success']:.1f} %"
+            f"{backend} {workers} worker(s): {r['wall_s']:7.1f} s, {60 * r['episodes'] / r['wall_s']:6.1f} "
+            f"episodes/min, {r['physics_steps'] / r['wall_s']:8.0f} physics steps/s, success {100 * r['success']:.1f} %"
         )
-    ratio = results[1]["wall_s"] / results[2]["wall_s"]
-    per_episode = results[2]["wall_s"] / results[2]["episodes"]
-    print(f"scaling 1 -> 2 workers: {ratio:.2f}x; work labels bit-identical across worker counts: {same}")
+    for backend in args.backends.split(","):
+        ratio = results[backend, 1]["wall_s"] / results[backend, 2]["wall_s"]
+        print(f"{backend}: scaling 1 -> 2 workers {ratio:.2f}x")
+    print(f"work labels bit-identical across backends and worker counts: {same}")
+    two = results[args.backends.split(",")[0], 2]
+    per_episode = two["wall_s"] / two["episodes"]
     print(f"projected {len(tasks)} tasks x 100 demos with 2 workers: {per_episode * 100 * len(tasks) / 60:.1f} min")
-
 
 if __name__ == "__main__":
     main()

@@ -60,6 +60,7 @@ def main() -> None:
     parser.add_argument("--policy-dir", default=None)
     parser.add_argument("--dataset", default=None, help="train from this dataset instead of collecting demos")
     parser.add_argument("--workers", default="1,2", help="worker counts to time")
+    parser.add_argument("--backends", default="local", help="comma-separated: local (the pool), ray")
     parser.add_argument("--plan", type=float, default=0.9, help="success rate for the reproduce projection")
     args = parser.parse_args()
     tasks = parse_task_list(args.tasks)
@@ -68,27 +69,33 @@ def main() -> None:
             Path(args.policy_dir) if args.policy_dir else train_policies(tasks, args.demos, Path(tmp), args.dataset)
         )
         runs = {}
-        for workers in [int(w) for w in args.workers.split(",")]:
-            start, cpu = time.perf_counter(), cpu_s()
-            info = evaluate(policy_dir, tasks, episodes=args.episodes, workers=workers)
-            runs[workers] = (time.perf_counter() - start, info, cpu_s() - cpu)
-    for workers, (wall, info, cpu) in runs.items():
+        for backend in args.backends.split(","):
+            for workers in [int(w) for w in args.workers.split(",")]:
+                start, cpu = time.perf_counter(), cpu_s()
+                info = evaluate(policy_dir, tasks, episodes=args.episodes, workers=workers, backend=backend)
+                runs[backend, workers] = (time.perf_counter() - start, info, cpu_s() - cpu)
+    for (backend, workers), (wall, info, cpu) in runs.items():
         n = len(info["per_episode"])
         keys = sum(r["n_key_actions"] for r in info["per_episode"])
         agg = info["aggregated"]
         work = "-" if agg["avg_work_J"] is None else f"{agg['avg_work_J']:.1f} J"
+        busy = f"{cpu / wall:4.2f} cores busy" if backend == "local" else "Ray workers not counted"
         print(
-            f"{workers} worker(s): {wall:6.1f} s, {60 * n / wall:6.1f} episodes/min, {keys / wall:5.1f} key actions/s; "
-            f"{cpu / wall:4.2f} cores busy; success {agg['pc_success']:.1f} %, work {work}"
+            f"{backend} {workers} worker(s): {wall:6.1f} s, {60 * n / wall:6.1f} episodes/min, "
+            f"{keys / wall:5.1f} key actions/s; {busy}; success {agg['pc_success']:.1f} %, work {work}"
         )
 
     def strip(info: dict) -> list[dict]:
         return [{k: v for k, v in r.items() if k != "wall_s"} for r in info["per_episode"]]
 
-    if 1 in runs and 2 in runs:
-        same = strip(runs[1][1]) == strip(runs[2][1])
-        print(f"scaling 1 -> 2 workers: {runs[1][0] / runs[2][0]:.2f}x; identical results across worker counts: {same}")
-    project(next(iter(runs.values()))[1], args.plan)
+    first = next(iter(runs.values()))[1]
+    same = all(strip(info) == strip(first) for _, info, _ in runs.values())
+    for backend in args.backends.split(","):
+        if (backend, 1) in runs and (backend, 2) in runs:
+            ratio = runs[backend, 1][0] / runs[backend, 2][0]
+            print(f"{backend}: scaling 1 -> 2 workers {ratio:.2f}x")
+    print(f"identical results across backends and worker counts: {same}")
+    project(first, args.plan)
 
 
 def project(info: dict, success: float) -> None:

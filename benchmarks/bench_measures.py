@@ -20,11 +20,10 @@ import time
 
 import numpy as np
 
+import eril
 from eril.tasks.demo import DemoRunner
 from eril.tasks.registry import parse_task_list
 from eril.work import step_work
-
-import eril
 
 try:
     from eril import measures
@@ -48,7 +47,7 @@ def main() -> None:
     for repeat in range(args.repeats):
         demo_s = label_s = work_s = 0.0
         actions = 0
-        for task, runner in runners.items():
+        for runner in runners.values():
             for episode in range(args.demos):
                 t0 = time.perf_counter()
                 record = runner.run(episode % runner.task.num_variations, 1000 + episode)

@@ -6,8 +6,9 @@ caller writes it (atomically, as before) and a rerun skips what was written. Uni
 their own identity, never by the worker that runs them, so every backend and worker count gives
 the same results, bit for bit.
 
-- ``local`` (default): ``workers`` <= 1 runs the units in this process; more start a ``spawn``
-  process pool on this machine (fresh interpreters: no GL context or OMPL state shared).
+- ``local`` (default): this process and ``workers - 1`` ``spawn`` pool processes on this
+  machine (fresh interpreters: no GL context or OMPL state shared) run the units; with
+  ``workers`` = 1 this process alone.
 - ``ray``: each unit is a Ray task (one CPU). Without ``address`` a local Ray instance with
   ``workers`` CPUs is started for the command and stopped after it; with ``address`` (``auto``,
   ``ray://host:10001``, ``host:6379``) the units run on that cluster, on as many CPUs as it
@@ -80,26 +81,74 @@ def run_units(
     """``fn(job)`` for every job, yielded as each finishes (any order).
 
     ``fn`` and ``initializer`` must be importable module-level functions (they run in other
-    processes); ``initializer`` runs once in each worker process before its first unit (and here,
-    before in-process units). ``describe(job)`` names a unit in error messages.
+    processes); ``initializer`` runs once in each other worker process before its first unit,
+    never in this one (the local backend runs units here too: set this process up as needed).
+    ``describe(job)`` names a unit in error messages.
     """
     jobs = list(jobs)
     if config.backend == "ray":
         yield from _ray_units(fn, jobs, config, initializer, describe)
-    elif config.workers <= 1 or len(jobs) <= 1:
-        if initializer is not None:
-            initializer()
-        yield from map(fn, jobs)
     else:
-        import multiprocessing as mp
+        yield from _local_units(fn, jobs, config.workers, initializer)
 
-        # spawn: fresh interpreters, no GL context or OMPL state shared with the parent
-        pool = mp.get_context("spawn").Pool(min(config.workers, len(jobs)), initializer=initializer)
+
+@dataclass
+class _Failed:
+    error: BaseException
+
+
+def _local_units(
+    fn: Callable[[Any], Any], jobs: list[Any], workers: int, initializer: Callable[[], None] | None
+) -> Iterator[Any]:
+    """This process is one of the ``workers``: it runs units itself while ``workers - 1`` pool
+    processes run others. A pool process takes about 2 s to start (imports: torch, MuJoCo, ...);
+    this process is warm, so work starts at once, and a short command does not wait for a pool."""
+    children = min(workers - 1, len(jobs) - 1)
+    if children <= 0:
+        yield from map(fn, jobs)
+        return
+    import multiprocessing as mp
+    import queue
+    from collections import deque
+
+    # spawn: fresh interpreters, no GL context or OMPL state shared with this process
+    pool = mp.get_context("spawn").Pool(children, initializer=initializer)
+    todo = deque(jobs)  # the next unit goes to whichever worker is free first (deque ops are atomic)
+    finished: queue.SimpleQueue = queue.SimpleQueue()  # the pool's results, put by its result thread
+
+    def feed() -> None:  # one more unit to the pool (from its result thread: no wait for this process)
         try:
-            yield from pool.imap_unordered(fn, jobs)
-        finally:
-            pool.terminate()
-            pool.join()
+            job = todo.popleft()
+        except IndexError:
+            return
+        pool.apply_async(fn, (job,), callback=done, error_callback=failed)
+
+    def done(result: Any) -> None:
+        finished.put(result)
+        feed()
+
+    def failed(error: BaseException) -> None:
+        finished.put(_Failed(error))
+
+    try:
+        for _ in range(children):
+            feed()
+        for _ in range(len(jobs)):
+            try:
+                result = finished.get_nowait()
+            except queue.Empty:
+                try:
+                    job = todo.popleft()
+                except IndexError:
+                    result = finished.get()  # nothing left to run here: wait for the pool
+                else:
+                    result = fn(job)  # this process's share
+            if isinstance(result, _Failed):
+                raise result.error
+            yield result
+    finally:
+        pool.terminate()
+        pool.join()
 
 
 _INITIALIZED: set[str] = set()  # in a Ray worker process: the initializers that have run there

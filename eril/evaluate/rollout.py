@@ -448,6 +448,8 @@ def evaluate(
     start_time = time.perf_counter()
     with tqdm(total=total, initial=done, unit="episode", desc="evaluate", dynamic_ncols=True) as bar:
         threads = torch.get_num_threads()
+        if parallel.backend == "local":
+            _worker_init()  # this process runs units too
         try:
             for task, a, b, unit_records in run_units(run_unit, pending, parallel, _worker_init, _describe_unit):
                 if root is not None:

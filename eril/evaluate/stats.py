@@ -37,7 +37,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.stats import norm
 
 from eril.errors import ErilError
 
@@ -92,6 +91,10 @@ class Estimate:
 
 
 def _z(confidence: float) -> float:
+    # Imported here: scipy.stats costs 0.6 s to import, and every evaluation worker process imports
+    # this module (through eril.evaluate.rollout) without ever computing an interval.
+    from scipy.stats import norm
+
     return float(norm.ppf(0.5 + confidence / 2))
 
 
