@@ -36,6 +36,18 @@ def _square(x: int) -> int:
     return x * x
 
 
+def _fails_on_zero(x: int) -> int:
+    if x == 0:
+        raise ValueError("unit 0 is broken")
+    return x
+
+
+def test_a_failing_local_unit_stops_the_command_with_its_error():
+    # unit 0 is the first handed to the pool process; the others run here meanwhile
+    with pytest.raises(ValueError, match="unit 0 is broken"):
+        list(run_units(_fails_on_zero, range(4), ParallelConfig(workers=2)))
+
+
 @pytest.fixture(scope="module")
 def ray_instance():
     ray = pytest.importorskip("ray")
