@@ -39,6 +39,7 @@ import torch
 from tqdm import tqdm
 
 import eril
+from eril import measures
 from eril.errors import ErilError
 from eril.evaluate import stats
 from eril.parallel import ParallelConfig, run_units
@@ -92,6 +93,9 @@ class EpisodeResult:
     # SHA-256 of the scene at reset (physics state + low-dimensional observation): two policies
     # evaluated on the same seed must show the same digest. "" in records written before it.
     initial_state_sha256: str = ""
+    # Every energy measure of the episode (eril.measures), summed over its key actions [J];
+    # measures_J["work"] == work_J. {} in records written before the measures.
+    measures_J: dict[str, float] = field(default_factory=dict)
 
 
 def initial_state_digest(env: TaskEnv, obs: dict) -> str:
@@ -125,12 +129,18 @@ def run_episode(
     obs, _ = env.reset(seed=scene_seed, options={"variation": variation})
     digest = initial_state_digest(env, obs)
     works: list[float] = []
+    totals = dict.fromkeys(measures.names(), 0.0)
     success, n_steps, invalid = False, 0, None
     done = False
     while not done:
         action = policy.select_action(obs, variation, len(works))
         obs, _, terminated, truncated, info = env.step(action)
         works.append(float(info["work"]))
+        if info["invalid_action"] is None:  # an invalid action costs 0 J in every measure, as in work
+            # The executor's meter still holds the trace of the key action just executed.
+            labels = measures.label(env.sim.tracker.meter.trace())
+            for name in totals:
+                totals[name] += labels[measures.get(name).column]
         n_steps += int(info["n_steps"])
         success = success or bool(info["success"])
         invalid = info["invalid_action"]
@@ -148,6 +158,7 @@ def run_episode(
         wall_s=time.perf_counter() - start,
         work_per_key_action=works,
         initial_state_sha256=digest,
+        measures_J=totals,
     )
 
 
@@ -180,7 +191,7 @@ def _ci(estimate: stats.Estimate | None) -> list[float] | None:
 def _task_summary(results: list[EpisodeResult]) -> dict:
     works = [r.work_J for r in results if r.success]
     n_success = len(works)
-    return {
+    summary = {
         "pc_success": 100.0 * n_success / len(results),
         "pc_success_ci": _ci(stats.wilson(n_success, len(results))),  # 95 %, Wilson [%]
         "avg_work_J": float(np.mean(works)) if works else None,  # successful episodes only
@@ -191,6 +202,10 @@ def _task_summary(results: list[EpisodeResult]) -> dict:
         "avg_key_actions": float(np.mean([r.n_key_actions for r in results])),
         "invalid_actions": sum(r.invalid_action is not None for r in results),
     }
+    ok = [r for r in results if r.success and r.measures_J]
+    if ok and len(ok) == n_success:  # every successful record carries the measures (eril.measures)
+        summary["avg_measures_J"] = {m: float(np.mean([r.measures_J[m] for r in ok])) for m in ok[0].measures_J}
+    return summary
 
 
 def summarize(results: list[EpisodeResult]) -> dict:
@@ -354,7 +369,9 @@ def run_unit(job: UnitJob) -> tuple[str, int, int, list[dict]]:
 
 _RECORD_FIELDS = {f.name for f in fields(EpisodeResult)}
 _REQUIRED_FIELDS = {
-    f.name for f in fields(EpisodeResult) if f.name not in ("work_per_key_action", "initial_state_sha256")
+    f.name
+    for f in fields(EpisodeResult)
+    if f.name not in ("work_per_key_action", "initial_state_sha256", "measures_J")
 }
 
 

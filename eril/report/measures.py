@@ -130,3 +130,53 @@ def agreement_section(frame: pd.DataFrame, out: str | Path | None = None, title_
             latex_table(headers, rows, caption, "tab:measure_agreement", digits=2)
         )
     return md
+
+
+def paired_measure_changes(evals_a: list[dict], evals_b: list[dict]) -> pd.DataFrame:
+    """Does lowering one measure lower the others? B against A on the episodes both solved.
+
+    ``evals_a`` / ``evals_b``: eval_info.json of each training seed (paired by position, as the
+    report pairs them), records carrying ``measures_J``. Per task, the relative change of each
+    measure, 100 (sum B - sum A) / sum A [%] over the (seed, episode) pairs both solved; the last
+    row averages the tasks with at least 2 pairs. Empty when the records carry no measures.
+    """
+    pairs: dict[str, list[tuple[dict, dict]]] = {}
+    for a, b in zip(evals_a, evals_b, strict=False):
+        by_key = {(r["task"], r["episode"]): r for r in a["per_episode"]}
+        for r in b["per_episode"]:
+            other = by_key.get((r["task"], r["episode"]))
+            if other and other["success"] and r["success"] and other.get("measures_J") and r.get("measures_J"):
+                pairs.setdefault(r["task"], []).append((other["measures_J"], r["measures_J"]))
+    rows = []
+    for task, items in sorted(pairs.items()):
+        names = [n for n in items[0][0] if all(n in x and n in y for x, y in items)]
+        row: dict = {"task": task, "pairs": len(items)}
+        for n in names:
+            total_a = sum(x[n] for x, _ in items)
+            row[n] = 100.0 * (sum(y[n] for _, y in items) - total_a) / total_a if total_a > 0 else float("nan")
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    if len(table):
+        enough = table[table["pairs"] >= 2]
+        mean = {"task": "mean", "pairs": int(enough["pairs"].sum())}
+        mean.update({c: float(enough[c].mean()) for c in table.columns if c not in ("task", "pairs")})
+        table = pd.concat([table, pd.DataFrame([mean])], ignore_index=True)
+    return table
+
+
+def changes_section(table: pd.DataFrame, name_a: str, name_b: str) -> str:
+    """Markdown of :func:`paired_measure_changes` (empty without measures in the records)."""
+    if table.empty:
+        return ""
+    names = [c for c in table.columns if c not in ("task", "pairs")]
+    rows = [
+        [paper_name(r["task"]) if r["task"] != "mean" else "Mean (tasks with 2+ pairs)", int(r["pairs"]),
+         *[_cell(float(r[n])) for n in names]]
+        for _, r in table.iterrows()
+    ]  # fmt: skip
+    return (
+        f"\n### Every measure, {name_b} against {name_a} [%]\n\n"
+        + markdown_table(["Task", "pairs", *names], rows, digits=1)
+        + "\nRelative change of each measure's total over the episodes both solved (same scenes): does "
+        "lowering the paper's work lower what the other measures count? Point estimates, no intervals.\n"
+    )

@@ -514,16 +514,22 @@ def data_efficiency_section(ctx: ReportContext) -> str:
 
 
 def measures_section(ctx: ReportContext) -> str:
-    """The energy measures' rank agreement over the run's dataset (cheap: one read, no training)."""
+    """The energy measures' rank agreement over the run's dataset (cheap: one read, no training), and
+    the change of every measure from the baseline to the main lambda where the evaluations carry them."""
     from eril.data.dataset import load_key_actions
     from eril.data.schema import DatasetError
-    from eril.report.measures import agreement_section
+    from eril.report.measures import agreement_section, changes_section, paired_measure_changes
 
     try:
         frame = load_key_actions(ctx.run.dataset, ctx.tasks)
     except DatasetError:
         return ""  # no dataset in this run directory (a report of copied evaluations)
-    return agreement_section(frame, ctx.report, f" ({SMOKE})" if ctx.quick else "")
+    text = agreement_section(frame, ctx.report, f" ({SMOKE})" if ctx.quick else "")
+    base, ours = ctx.evals(layout.BASELINE), ctx.evals(ctx.main)
+    if base and ours:
+        lam = f"lambda = {ctx.config.main_lambda:g}"
+        text += changes_section(paired_measure_changes(base, ours), "the baseline", lam)
+    return text
 
 
 def run_section(ctx: ReportContext, timings: dict) -> str:
