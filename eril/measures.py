@@ -117,6 +117,7 @@ def get(name: str) -> Measure:
 
 
 def names() -> list[str]:
+    """The registered measures' names, the paper's first."""
     return list(MEASURES)
 
 
