@@ -9,6 +9,14 @@ Run: python benchmarks/profile_parallel.py --policy-dir DIR [--tasks push_button
 2. The evaluation with 1 and 2 workers (eril.parallel.run_units, as ``eril evaluate`` runs it),
    each unit timed inside its worker: time to the first unit (spawn + imports), busy time per
    worker, the idle tail (one worker done, the other still running), and the ratio.
+
+Found (issue 13, 2-core machine with another job on one core: ceiling 1.02-1.14x): a spawned pool
+process spent 2.2 s importing (torch 0.95 s, scipy.stats 0.6 s for intervals it never computes,
+toppra 0.7 s) before its first unit while the main process sat idle; with 2 workers on a loaded
+machine that start-up was the whole loss (2 workers 0.73-0.76x of 1). Now scipy.stats is imported
+where intervals are computed and the main process runs units itself from the start (eril.parallel):
+0.85-0.86x under the same load, 4 tasks x 20 episodes (18.0 s -> 15.5-15.9 s); idle tail 0.4 s over
+16 units. The 2-core ratio itself needs an idle machine (see the ceiling line).
 """
 
 from __future__ import annotations

@@ -102,7 +102,10 @@ def _local_units(
 ) -> Iterator[Any]:
     """This process is one of the ``workers``: it runs units itself while ``workers - 1`` pool
     processes run others. A pool process takes about 2 s to start (imports: torch, MuJoCo, ...);
-    this process is warm, so work starts at once, and a short command does not wait for a pool."""
+    this process is warm, so work starts at once, and a short command does not wait for a pool.
+    A pool process's result is handed on when this process is between units (the pool is fed the
+    next unit at once, from its result thread); a kill loses at most those results, which a rerun
+    redoes."""
     children = min(workers - 1, len(jobs) - 1)
     if children <= 0:
         yield from map(fn, jobs)
