@@ -1,7 +1,9 @@
 """Behaviour cloning of a registered policy (``eril train-policy``): the pretrained baseline.
 
-AdamW with weight decay on the policy's L_task, minibatches, early stopping on validation
-episodes (split by episode, never by key action), the best epoch's weights kept.
+AdamW with weight decay on the policy's L_task, minibatches, a cosine learning-rate decay
+over ``max_epochs`` (the last epochs at a small rate are what place targets to the millimetre:
+at a constant rate the validation error was still falling at the last epoch), early stopping
+on validation episodes (split by episode, never by key action), the best epoch's weights kept.
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ class BCConfig:
     policy: str = DEFAULT_POLICY  # a registered policy (eril.policy.factory.policy_names())
     policy_settings: dict = field(default_factory=dict)  # overrides of the policy config's sizes
     lr: float = 1e-3
+    # "cosine": lr decays to min_lr_fraction * lr at max_epochs; "constant": lr throughout.
+    lr_schedule: str = "constant"
+    min_lr_fraction: float = 0.01
     weight_decay: float = 1e-4
     # 64 / 400 / 100: a task has 200-1,700 expert key actions, so small batches give enough steps
     # (the object-frame policy's val error was still falling at 150 epochs of batch 256).
@@ -41,8 +46,21 @@ class BCConfig:
             raise ErilError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if self.lr <= 0 or not np.isfinite(self.lr):
             raise ErilError(f"lr must be a positive number, got {self.lr}")
+        if self.lr_schedule not in ("cosine", "constant"):
+            raise ErilError(f"lr_schedule must be 'cosine' or 'constant', got {self.lr_schedule!r}")
+        if not 0.0 <= self.min_lr_fraction <= 1.0:
+            raise ErilError(f"min_lr_fraction must be in [0, 1], got {self.min_lr_fraction}")
         if self.batch_size < 1 or self.patience < 1:
             raise ErilError(f"batch_size and patience must be at least 1, got {self.batch_size}, {self.patience}")
+
+
+def lr_factor(config: BCConfig, epoch: int) -> float:
+    """The learning rate of ``epoch`` as a fraction of ``config.lr``."""
+    if config.lr_schedule == "constant":
+        return 1.0
+    progress = min(epoch / max(config.max_epochs - 1, 1), 1.0)
+    low = config.min_lr_fraction
+    return low + (1.0 - low) * 0.5 * (1.0 + np.cos(np.pi * progress))
 
 
 def split_train_val(episodes: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -55,10 +73,13 @@ def split_train_val(episodes: np.ndarray, val_fraction: float, seed: int) -> tup
 
 
 def evaluate_loss(policy: KeyframePolicy, batch: dict[str, torch.Tensor]) -> tuple[float, dict]:
+    """The validation figure early stopping watches: the L_task of the EXECUTED action where a
+    policy reports it as ``parts["executed"]`` (a policy with several candidate predictions also
+    trains the ones it does not execute), else its training loss."""
     policy.eval()
     with torch.no_grad():
         loss, parts = policy.imitation_loss(policy(batch), batch)
-    return float(loss), parts
+    return float(parts.get("executed", loss)), parts
 
 
 def policy_config_for(task: str, task_info: dict, config: BCConfig) -> PolicyConfig:
@@ -98,6 +119,7 @@ def train_policy(rows: pd.DataFrame, policy_config: PolicyConfig, config: BCConf
     policy.fit_normalization(train)
     policy.fit_demo_length(torch.cat([train["variation"], val["variation"]]), torch.cat([train["k"], val["k"]]))
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda epoch: lr_factor(config, epoch))
     generator = torch.Generator().manual_seed(config.seed)
     n = train["action"].shape[0]
     history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
@@ -114,6 +136,7 @@ def train_policy(rows: pd.DataFrame, policy_config: PolicyConfig, config: BCConf
             optimizer.step()
             total += loss.item() * batch["action"].shape[0]
         policy.on_epoch_end(epoch, train)
+        scheduler.step()
         val_loss, _ = evaluate_loss(policy, val)
         history["train_loss"].append(total / n)
         history["val_loss"].append(val_loss)

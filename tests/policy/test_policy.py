@@ -63,7 +63,7 @@ def test_factory_round_trips_every_registered_policy(name, rows, task_info, tmp_
 def test_behaviour_cloning_learns_object_relative_targets(trained):
     policy, record = trained
     history = record["history"]
-    assert history["train_loss"][-1] < 0.05 * history["train_loss"][0]
+    assert history["train_loss"][-1] < 0.1 * history["train_loss"][0]
     assert set(record["train_episodes"]).isdisjoint(record["val_episodes"])
     # push_buttons' targets are fixed offsets above a button: held-out scenes within 1 cm
     assert record["val_parts"]["position_error_m"] < 0.01

@@ -30,6 +30,12 @@ class ObjectFrameConfig(PolicyConfig):
     # Relaxed winner-take-all over frames: softmin temperature (loss units) and the share of the
     # (L1) loss every frame keeps, so that no frame is starved before it is any good.
     temperature: float = 1.0
+    # What the frames compete on, for the position and for the rotation: "base" (the context-only
+    # prediction: a frame wins where the target is a fixed offset in it) or "mean" (of the base
+    # and the base + scene residual: a rotation such as turn_tap's grasp yaw, centred in the
+    # wrist's range, depends on where the arm is, which only the residual sees).
+    position_select_on: str = "base"
+    rotation_select_on: str = "mean"
     uniform_share: float = 0.2
     # After this many epochs, frames that place no training sample within the prune_above loss
     # (400 = 20 cm at 1 cm per unit) stop being computed (0: never prune).
