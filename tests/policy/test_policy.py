@@ -176,3 +176,17 @@ def test_train_policy_cli_lists_and_picks_policies(filtered_dataset, tmp_path, c
     assert main(args) == 0
     assert load_policy(out / TASK, task=TASK)[1]["policy_type"] == "state_mlp"
     assert "Push Buttons" in capsys.readouterr().out
+
+
+def test_learning_rate_schedules():
+    from eril.errors import ErilError
+    from eril.policy.train import lr_factor
+
+    constant = BCConfig(max_epochs=11)
+    assert [lr_factor(constant, e) for e in (0, 5, 10)] == [1.0, 1.0, 1.0]
+    cosine = BCConfig(max_epochs=11, lr_schedule="cosine", min_lr_fraction=0.01)
+    assert lr_factor(cosine, 0) == pytest.approx(1.0)
+    assert lr_factor(cosine, 5) == pytest.approx(0.505)
+    assert lr_factor(cosine, 10) == pytest.approx(0.01)
+    with pytest.raises(ErilError, match="lr_schedule"):
+        BCConfig(lr_schedule="step")
