@@ -36,6 +36,11 @@ class ObjectFrameConfig(PolicyConfig):
     # wrist's range, depends on where the arm is, which only the residual sees).
     position_select_on: str = "base"
     rotation_select_on: str = "mean"
+    # A share of the position loss in the rotation frames' competition (a tie-break for frames
+    # that also place the target). Measured at 0.1 on 50 paired episodes against 0:
+    # place_shape_in_shape_sorter 28 -> 50 %, turn_tap 80 -> 96 %, light_bulb_in 75 -> 82 %, but
+    # place_wine_at_rack_location 68 -> 22 %; 0 until that trade is understood.
+    rotation_position_share: float = 0.0
     uniform_share: float = 0.2
     # After this many epochs, frames that place no training sample within the prune_above loss
     # (400 = 20 cm at 1 cm per unit) stop being computed (0: never prune).

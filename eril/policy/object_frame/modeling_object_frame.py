@@ -436,7 +436,11 @@ class ObjectFramePolicy(KeyframePolicy):
 
         position_loss = select("position", config.position_select_on) + select("flags", config.position_select_on)
         w_position = torch.softmax(-position_loss / config.temperature, dim=-1)
-        w_rotation = torch.softmax(-select("rotation", config.rotation_select_on) / config.temperature, dim=-1)
+        # A rotation frame that also places the target is preferred (the shape's own frame turns the
+        # hand to the shape's faces and holds its centre; another shape's canonical yaw may turn
+        # the hand nearly as well by chance): a small share of the position loss breaks such ties.
+        rotation_loss = select("rotation", config.rotation_select_on) + config.rotation_position_share * position_loss
+        w_rotation = torch.softmax(-rotation_loss / config.temperature, dim=-1)
         total = sum(per_frame.values())
         total_base = sum(per_frame_base.values())
         # The uniform share on sqrt(L) (an L1 error in units of 1 cm / 5 deg): every frame keeps
