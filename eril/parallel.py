@@ -34,6 +34,18 @@ BACKENDS = ("local", "ray")
 _FORWARDED_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "OMP_NUM_THREADS")
 
 
+def die_with_parent() -> None:
+    """Make this (worker) process die when the process that started it dies (Linux
+    PR_SET_PDEATHSIG): after a kill -9 of a command no worker goes on writing or computing."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 class UnitsFailedError(ErilError):
     """Work units that failed on every try; the others finished and were written."""
 

@@ -82,6 +82,7 @@ from eril.errors import ErilError
 from eril.finetune.finetune import FinetuneConfig
 from eril.finetune.run import finetune_task
 from eril.layout import RunLayout
+from eril.parallel import die_with_parent
 from eril.policy.checkpoint import load_policy
 from eril.policy.data import policy_batch
 from eril.policy.run import train_task_policy
@@ -320,7 +321,8 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
         log("      (this eril's fine-tuning has the paper's fixed formulation only: the others are skipped)")
     jobs = [(config, task) for task in config.tasks]
     if config.workers > 1:
-        with mp.get_context("spawn").Pool(config.workers) as pool:
+        # Workers die with this process: a killed reproduce leaves no training running on.
+        with mp.get_context("spawn").Pool(config.workers, initializer=die_with_parent) as pool:
             for task in pool.imap_unordered(train_task, jobs):
                 log(f"      trained {task}")
     else:

@@ -133,3 +133,42 @@ def test_a_unit_that_raises_is_reported_with_its_cause(ray_instance, tmp_path):
     config = CollectConfig(tasks=["push_buttons"], demos=1, out=str(tmp_path))
     with pytest.raises(UnitsFailedError, match="no_such_task"):
         list(run_units(collect_shard, [(config, "no_such_task", 0, 1)], ParallelConfig(backend="ray", retries=0)))
+
+
+def test_pool_workers_die_with_the_command(tmp_path):
+    """A command killed with -9 leaves no pool worker computing on (PR_SET_PDEATHSIG): an idle
+    worker exits on its own when its task pipe closes, a busy one would go on to the end."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    pid_file = tmp_path / "worker.pid"
+    script = (
+        "import multiprocessing as mp, os, time\n"
+        "from eril.parallel import die_with_parent\n"
+        "if __name__ == '__main__':\n"
+        "    pool = mp.get_context('spawn').Pool(1, initializer=die_with_parent)\n"
+        "    worker = pool.apply(os.getpid)\n"
+        "    pool.apply_async(time.sleep, (600,))  # busy when the command dies\n"
+        "    time.sleep(0.5)\n"
+        f"    open({str(pid_file)!r}, 'w').write(str(worker))\n"
+        "    time.sleep(600)\n"
+    )
+    command = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.monotonic() + 60
+    while not (pid_file.exists() and pid_file.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    worker = int(pid_file.read_text())
+    os.kill(command.pid, signal.SIGKILL)
+    command.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    os.kill(worker, signal.SIGKILL)
+    raise AssertionError("the pool worker outlived the command that started it")

@@ -40,7 +40,7 @@ from eril.data import schema
 from eril.data.counterfactuals import SnapshotRecorder, counterfactual_rows
 from eril.data.keyframes import keypoint_discovery, tick_frames
 from eril.data.schema import DatasetError
-from eril.parallel import ParallelConfig, run_units
+from eril.parallel import ParallelConfig, die_with_parent, run_units
 from eril.tasks.demo import DemoRecord, DemoRunner
 from eril.tasks.registry import task_class
 
@@ -407,13 +407,7 @@ def _pending(root: Path, config: CollectConfig) -> list[tuple[str, int, int]]:
 
 def _worker_init() -> None:
     """Pool workers die with the collector (Linux): none goes on writing after a kill -9."""
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    die_with_parent()
 
 
 def _write_info(info_path: Path, info: dict) -> None:

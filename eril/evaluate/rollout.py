@@ -42,7 +42,7 @@ import eril
 from eril import measures
 from eril.errors import ErilError
 from eril.evaluate import stats
-from eril.parallel import ParallelConfig, run_units
+from eril.parallel import ParallelConfig, die_with_parent, run_units
 from eril.policy.base import KeyframePolicy
 from eril.policy.checkpoint import load_policy
 from eril.tasks.env import TaskEnv
@@ -302,6 +302,13 @@ def _worker_init() -> None:
     torch.set_num_threads(1)  # one rollout per process; threads would only contend
 
 
+def _pool_worker_init() -> None:
+    """A pool process: as this one, and it dies with the command (not the command's own process:
+    that would die with the shell that started it)."""
+    _worker_init()
+    die_with_parent()
+
+
 def check_checkpoint_inputs(directory: Path, meta: dict, task: str) -> None:
     """Refuse a checkpoint made for another task, or trained on a task state whose entries are
     not the ones this eril's environment observes (a dataset collected before a task's state
@@ -468,7 +475,7 @@ def evaluate(
         if parallel.backend == "local":
             _worker_init()  # this process runs units too
         try:
-            for task, a, b, unit_records in run_units(run_unit, pending, parallel, _worker_init, _describe_unit):
+            for task, a, b, unit_records in run_units(run_unit, pending, parallel, _pool_worker_init, _describe_unit):
                 if root is not None:
                     _write_json_atomic(
                         {"settings": settings[task], "episodes": unit_records}, unit_path(root, task, a, b)
