@@ -190,3 +190,16 @@ def test_learning_rate_schedules():
     assert lr_factor(cosine, 10) == pytest.approx(0.01)
     with pytest.raises(ErilError, match="lr_schedule"):
         BCConfig(lr_schedule="step")
+
+
+def test_position_and_rotation_come_from_their_own_frames(trained, rows):
+    policy, _ = trained
+    batch = policy_batch(rows.iloc[:16], policy.config)
+    with torch.no_grad():
+        out = policy(batch)
+    frames, pick = out.extras["frames"], torch.arange(16)
+    best, best_rotation = out.extras["best"], out.extras["best_rotation"]
+    assert torch.equal(best, frames["score"].argmax(-1))
+    assert torch.equal(best_rotation, frames["rotation_score"].argmax(-1))
+    assert torch.equal(out.position, frames["position"][pick, best])
+    assert torch.allclose(quat_xyzw_to_matrix(out.quaternion), frames["rotation"][pick, best_rotation], atol=1e-5)
