@@ -230,6 +230,7 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from eril.evaluate.rollout import evaluate
+    from eril.finetune.refine import RefineConfig
     from eril.tasks.registry import parse_task_list
 
     tasks = parse_task_list(args.tasks)
@@ -241,6 +242,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         workers=args.workers,
         out=args.out,
         videos=args.videos,
+        refine=RefineConfig(args.refine_predictor, radius_m=args.refine_radius) if args.refine_predictor else None,
         backend=args.backend,
         address=args.address,
     )
@@ -516,6 +518,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True)
     ev.add_argument("--videos", type=int, default=0, help="record the first N episodes per task as MP4 (out/videos)")
     _add_backend(ev)
+    ev.add_argument(
+        "--refine-predictor",
+        default=None,
+        help="energy predictors (one per task): refine free-space actions down predicted work at rollout time",
+    )
+    ev.add_argument("--refine-radius", type=float, default=0.02, help="refinement trust region [m]")
     ev.set_defaults(func=_cmd_evaluate)
     diag = sub.add_parser(
         "diagnose", help="where policies depart from the scripted expert: error per key action, cause per failure"

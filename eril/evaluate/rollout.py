@@ -42,6 +42,7 @@ import eril
 from eril import measures
 from eril.errors import ErilError
 from eril.evaluate import stats
+from eril.finetune.refine import RefineConfig, refined
 from eril.parallel import ParallelConfig, die_with_parent, run_units
 from eril.policy.base import KeyframePolicy
 from eril.policy.checkpoint import load_policy
@@ -342,6 +343,7 @@ class UnitJob(NamedTuple):
     seed: int  # evaluation seed (with the repeat offset)
     video_dir: str | None = None  # record the first ``videos`` episodes into video_dir/<task>/
     videos: int = 0
+    refine: dict | None = None  # RefineConfig fields: refine free-space actions with a predictor
 
 
 _ENVS: dict[tuple[str, tuple[str, ...]], TaskEnv] = {}
@@ -363,6 +365,10 @@ def run_unit(job: UnitJob) -> tuple[str, int, int, list[dict]]:
     policy = _POLICIES.get((directory, job.digest))
     if policy is None:
         policy = _POLICIES[(directory, job.digest)] = load_policy(directory)[0]
+    if job.refine is not None:
+        from eril.finetune.refine import RefineConfig, refined
+
+        policy = refined(policy, job.task, RefineConfig(**job.refine))
     cameras = policy_cameras(policy)
     env = _ENVS.get((job.task, cameras))
     if env is None:
@@ -430,11 +436,14 @@ def evaluate(
     videos: int = 0,
     backend: str = "local",
     address: str | None = None,
+    refine: RefineConfig | None = None,
 ) -> dict:
     """Evaluate ``policy_dir/<task>/`` on ``episodes`` held-out episodes of each task; LeRobot's eval_info.
 
     ``backend``/``address``: where the units run (:mod:`eril.parallel`; a Ray cluster at ``address``),
-    with the same episodes, seeds and results whatever the backend."""
+    with the same episodes, seeds and results whatever the backend. ``refine``: roll out the
+    policies with their free-space actions refined by the task's energy predictor
+    (:mod:`eril.finetune.refine`), on the same scenes."""
     if episodes < 1:
         raise EvaluationError(f"--episodes must be at least 1, got {episodes}")
     parallel = ParallelConfig(backend, workers, address)
@@ -452,6 +461,13 @@ def evaluate(
         check_checkpoint_inputs(policy_dir / task, load_policy(policy_dir / task)[1], task)
     run_seed = seed + REPEAT_STRIDE * repeat
     settings = {t: {"seed": run_seed, "checkpoint_sha256": checkpoint_digest(policy_dir / t)} for t in tasks}
+    refine_fields = None
+    if refine is not None:
+        refine_fields = {**asdict(refine), "predictor_dir": str(Path(refine.predictor_dir).resolve())}
+        for t in tasks:  # a missing or foreign predictor fails now; its digest joins the resume key
+            refined(load_policy(policy_dir / t)[0], t, refine)
+            digest = checkpoint_digest(Path(refine.predictor_dir) / t)
+            settings[t]["refine"] = {**refine_fields, "predictor_sha256": digest}
     root = Path(out) if out is not None else None
 
     units = plan_units(tasks, episodes, unit_size)
@@ -464,7 +480,17 @@ def evaluate(
         else:
             video_dir = str(root / "videos") if root is not None and videos > 0 else None
             pending.append(
-                UnitJob(str(policy_dir), settings[task]["checkpoint_sha256"], task, a, b, run_seed, video_dir, videos)
+                UnitJob(
+                    str(policy_dir),
+                    settings[task]["checkpoint_sha256"],
+                    task,
+                    a,
+                    b,
+                    run_seed,
+                    video_dir,
+                    videos,
+                    refine_fields,
+                )
             )
     total = sum(b - a for _, a, b in units)
     done = total - sum(job.end - job.start for job in pending)
