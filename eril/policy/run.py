@@ -27,9 +27,15 @@ def train_task_policy(
     entry of the task."""
     rows = expert_rows(frame[frame["task"] == task])
     columns = ["episode", "k", "variation", "observation.state", "observation.task_state", "action"]
-    expected = {"bc_config": asdict(config), "data_fingerprint": frame_fingerprint(rows[columns])}
+    policy_config = policy_config_for(task, task_info, config)
+    # The resolved policy configuration (defaults included, as the checkpoint stores it) is part of
+    # the key: a checkpoint made when a policy default was different is not silently kept.
+    expected = {
+        "bc_config": asdict(config),
+        "data_fingerprint": frame_fingerprint(rows[columns]),
+        "policy": json.loads(json.dumps(policy_config.to_dict())),
+    }
     if not check_or_retrain(directory, expected, overwrite):
-        policy_config = policy_config_for(task, task_info, config)
         policy, record = train_policy(rows, policy_config, config)
         save_policy(policy, directory, {**expected, "train": record})
         training_curves(directory / "curve.png", record["history"], f"{task}: behaviour cloning", record["best_epoch"])

@@ -234,3 +234,18 @@ def test_finetune_keys_on_the_predictor_content_and_refuses_another_task(small_d
     assert main([*base, "--overwrite"]) == 2
     assert "trained for ['turn_tap'], not 'push_buttons'" in one_line_error(capsys)
     assert torch.isfinite(next(iter(load_file(tuned).values()))).all()
+
+
+def test_train_policy_refuses_a_checkpoint_made_with_other_policy_defaults(small_dataset, tmp_path, capsys):
+    """A policy default that changed since the checkpoint (same command, same data) is noticed."""
+    out = tmp_path / "policies"
+    args = ["train-policy", str(small_dataset[0]), "--out", str(out), "--tasks", "push_buttons", "--max-epochs", "3"]
+    assert main(args) == 0
+    digest = file_digest(out / "push_buttons" / "model.safetensors")
+    assert main(args) == 0 and file_digest(out / "push_buttons" / "model.safetensors") == digest  # resumed
+    meta = json.loads((out / "push_buttons" / "config.json").read_text())
+    meta["policy"]["temperature"] = 2.0  # as if trained when the default was 2.0
+    (out / "push_buttons" / "config.json").write_text(json.dumps(meta))
+    capsys.readouterr()
+    assert main(args) == 2
+    assert "policy (temperature: 2.0 -> 1.0)" in one_line_error(capsys)
