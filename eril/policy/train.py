@@ -1,9 +1,11 @@
 """Behaviour cloning of a registered policy (``eril train-policy``): the pretrained baseline.
 
-AdamW with weight decay on the policy's L_task, minibatches, a cosine learning-rate decay
-over ``max_epochs`` (the last epochs at a small rate are what place targets to the millimetre:
-at a constant rate the validation error was still falling at the last epoch), early stopping
-on validation episodes (split by episode, never by key action), the best epoch's weights kept.
+AdamW with weight decay on the policy's L_task, minibatches, a constant learning rate (or, with
+``lr_schedule="cosine"``, a decay over ``max_epochs``: measured on the object-frame policy it
+helped push_buttons and stack_blocks by ~20 points and took light_bulb_in from 60 to 2 %, a late
+frame losing its competition once the rate fell), early stopping on validation episodes (split
+by episode, never by key action) on the executed action's loss where the policy reports one,
+the best epoch's weights kept.
 """
 
 from __future__ import annotations
