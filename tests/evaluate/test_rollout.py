@@ -337,3 +337,26 @@ def test_cli_evaluates_and_records_videos(policy_dir, tmp_path, capsys):
     assert "average success" in capsys.readouterr().out
     videos = sorted((out / "videos" / "push_buttons").glob("*.mp4"))
     assert [v.name for v in videos] == ["episode_0000.mp4"] and videos[0].stat().st_size > 5000
+
+
+def test_refined_rollouts_are_paired_and_keyed_on_the_refinement(demos, policy_dir, tmp_path):
+    """--refine-predictor: the same scenes as the policy alone, and a resume with another trust
+    region or another predictor is refused rather than mixed."""
+    from eril.cli import main
+    from eril.finetune.refine import RefineConfig
+
+    predictors = tmp_path / "pred"
+    args = ["train-predictor", str(demos / "ds"), "--out", str(predictors), "--max-epochs", "3", "--unfiltered"]
+    assert main(args) == 0
+    plain = evaluate(policy_dir, [TASK], episodes=2, seed=0)
+    refine = RefineConfig(str(predictors / "unfiltered"), radius_m=0.01)
+    out = tmp_path / "refined"
+    info = evaluate(policy_dir, [TASK], episodes=2, seed=0, out=out, unit_size=2, refine=refine)
+    assert [r["initial_state_sha256"] for r in info["per_episode"]] == [
+        r["initial_state_sha256"] for r in plain["per_episode"]
+    ]
+    unit = json.loads(unit_path(out, TASK, 0, 2).read_text())
+    assert unit["settings"]["refine"]["radius_m"] == 0.01 and unit["settings"]["refine"]["predictor_sha256"]
+    with pytest.raises(ErilError, match="another evaluation"):
+        other = RefineConfig(refine.predictor_dir)  # the default 2 cm trust region
+        evaluate(policy_dir, [TASK], episodes=2, seed=0, out=out, unit_size=2, refine=other)
