@@ -180,7 +180,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
 
     tasks = parse_task_list(args.tasks) if args.tasks else None
     config = BCConfig(policy=args.policy, seed=args.seed, max_epochs=args.max_epochs)
-    print(train_policies(args.dataset, args.out, tasks, config, overwrite=args.overwrite))
+    print(train_policies(args.dataset, args.out, tasks, config, overwrite=args.overwrite, restarts=args.restarts))
     print(f"{args.policy} policies in {args.out}/<task>")
     return 0
 
@@ -476,6 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"
     )
     tpol.add_argument("--seed", type=int, default=0)
+    tpol.add_argument(
+        "--restarts", type=int, default=1, help="train N times (seeds seed + 1000 r), keep the lowest validation loss"
+    )
     tpol.set_defaults(func=_cmd_train_policy)
     ft = sub.add_parser("finetune", help="energy-regularised fine-tuning: L_task + lambda * normalised predicted work")
     ft.add_argument("dataset")

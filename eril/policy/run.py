@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from tqdm import tqdm
 
 from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
+from eril.errors import ErilError
 from eril.policy.checkpoint import save_policy
 from eril.policy.data import expert_rows
 from eril.policy.train import BCConfig, policy_config_for, train_policy
@@ -17,14 +18,24 @@ from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
 from eril.resume import check_or_retrain, frame_fingerprint
 
+RESTART_STRIDE = 1000  # restart r of training seed s trains with seed s + 1000 r
+
 
 def train_task_policy(
-    frame, task_info: dict, task: str, directory: Path, config: BCConfig, overwrite: bool = False
+    frame, task_info: dict, task: str, directory: Path, config: BCConfig, overwrite: bool = False, restarts: int = 1
 ) -> dict:
     """Behaviour-clone ``task`` into ``directory`` unless it is there from the same demos and
     settings (another dataset or settings there: :class:`eril.errors.ResumeError`, or retrain with
     ``overwrite``); returns the training record. ``task_info``: the dataset's ``meta/info.json``
-    entry of the task."""
+    entry of the task.
+
+    ``restarts`` > 1: train that many times (seeds ``seed + 1000 r``) and keep the policy with the
+    lowest validation loss. Measured on the object-frame policy (100 demos, 50 paired episodes),
+    two training seeds of one configuration differ by 14-22 points on place_shape_in_shape_sorter,
+    place_wine_at_rack_location and turn_tap, and the lower validation loss picked the better one
+    each time."""
+    if restarts < 1:
+        raise ErilError(f"restarts must be at least 1, got {restarts}")
     rows = expert_rows(frame[frame["task"] == task])
     columns = ["episode", "k", "variation", "observation.state", "observation.task_state", "action"]
     policy_config = policy_config_for(task, task_info, config)
@@ -35,8 +46,14 @@ def train_task_policy(
         "data_fingerprint": frame_fingerprint(rows[columns]),
         "policy": json.loads(json.dumps(policy_config.to_dict())),
     }
+    if restarts > 1:  # only then a key: checkpoints from before restarts existed still resume
+        expected["restarts"] = restarts
     if not check_or_retrain(directory, expected, overwrite):
-        policy, record = train_policy(rows, policy_config, config)
+        runs = [train_policy(rows, policy_config, replace(config, seed=config.seed + RESTART_STRIDE * r))
+                for r in range(restarts)]  # fmt: skip
+        policy, record = min(runs, key=lambda run: run[1]["val_loss"])
+        if restarts > 1:
+            record = {**record, "restart_val_losses": [run[1]["val_loss"] for run in runs]}
         save_policy(policy, directory, {**expected, "train": record})
         training_curves(directory / "curve.png", record["history"], f"{task}: behaviour cloning", record["best_epoch"])
     return json.loads((directory / "config.json").read_text())["train"]
@@ -48,6 +65,7 @@ def train_policies(
     tasks: list[str] | None = None,
     config: BCConfig | None = None,
     overwrite: bool = False,
+    restarts: int = 1,
 ):
     """Train (or resume) a policy per task into ``out/<task>``; writes a validation table."""
     config = config or BCConfig()
@@ -57,7 +75,7 @@ def train_policies(
     tasks = tasks or sorted(frame["task"].unique())
     rows = []
     for task in tqdm(tasks, desc="behaviour cloning", leave=False):
-        record = train_task_policy(frame, info["tasks"][task], task, out / task, config, overwrite)
+        record = train_task_policy(frame, info["tasks"][task], task, out / task, config, overwrite, restarts)
         rows.append(
             [
                 paper_name(task),

@@ -203,3 +203,17 @@ def test_position_and_rotation_come_from_their_own_frames(trained, rows):
     assert torch.equal(best_rotation, frames["rotation_score"].argmax(-1))
     assert torch.equal(out.position, frames["position"][pick, best])
     assert torch.allclose(quat_xyzw_to_matrix(out.quaternion), frames["rotation"][pick, best_rotation], atol=1e-5)
+
+
+def test_restarts_keep_the_lowest_validation_loss(rows, task_info, tmp_path):
+    from eril.policy.run import train_task_policy
+
+    config = BCConfig(max_epochs=3, patience=3)
+    record = train_task_policy(rows, task_info, TASK, tmp_path / "p", config, restarts=2)
+    assert len(record["restart_val_losses"]) == 2
+    assert record["val_loss"] == min(record["restart_val_losses"])
+    assert record["config"]["seed"] in (0, 1000)
+    # resumed with the same restarts; a checkpoint from before restarts existed resumes at 1
+    assert train_task_policy(rows, task_info, TASK, tmp_path / "p", config, restarts=2) == record
+    single = train_task_policy(rows, task_info, TASK, tmp_path / "q", config)
+    assert "restart_val_losses" not in single
