@@ -477,7 +477,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tpol.add_argument("--seed", type=int, default=0)
     tpol.add_argument(
-        "--restarts", type=int, default=1, help="train N times (seeds seed + 1000 r), keep the lowest validation loss"
+        "--restarts",
+        type=int,
+        default=1,
+        help="train N times (seeds seed + 1000 r), keep the lowest executed-action validation loss",
     )
     tpol.set_defaults(func=_cmd_train_policy)
     ft = sub.add_parser("finetune", help="energy-regularised fine-tuning: L_task + lambda * normalised predicted work")

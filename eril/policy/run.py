@@ -21,6 +21,13 @@ from eril.resume import check_or_retrain, frame_fingerprint
 RESTART_STRIDE = 1000  # restart r of training seed s trains with seed s + 1000 r
 
 
+def selection_loss(record: dict) -> float:
+    """What restarts are chosen by: the validation L_task of the executed action where the policy
+    reports it (``val_parts["chosen"]``: a policy with several candidate predictions also trains
+    those it does not execute), else the validation loss."""
+    return float(record["val_parts"].get("chosen", record["val_loss"]))
+
+
 def train_task_policy(
     frame, task_info: dict, task: str, directory: Path, config: BCConfig, overwrite: bool = False, restarts: int = 1
 ) -> dict:
@@ -29,11 +36,12 @@ def train_task_policy(
     ``overwrite``); returns the training record. ``task_info``: the dataset's ``meta/info.json``
     entry of the task.
 
-    ``restarts`` > 1: train that many times (seeds ``seed + 1000 r``) and keep the policy with the
-    lowest validation loss. Measured on the object-frame policy (100 demos, 50 paired episodes),
-    two training seeds of one configuration differ by 14-22 points on place_shape_in_shape_sorter,
-    place_wine_at_rack_location and turn_tap, and the lower validation loss picked the better one
-    each time."""
+    ``restarts`` > 1: train that many times (seeds ``seed + 1000 r``) and keep the policy whose
+    executed action has the lowest validation loss (:func:`selection_loss`). Measured on the
+    object-frame policy (100 demos, 50 paired episodes): two training seeds of one configuration
+    differed by 14-22 points on place_shape_in_shape_sorter, place_wine_at_rack_location and
+    turn_tap; the executed-action loss picked the better seed for the shape sorter and turn_tap,
+    not for place_wine (the total validation loss picked it for the shape sorter only)."""
     if restarts < 1:
         raise ErilError(f"restarts must be at least 1, got {restarts}")
     rows = expert_rows(frame[frame["task"] == task])
@@ -51,9 +59,9 @@ def train_task_policy(
     if not check_or_retrain(directory, expected, overwrite):
         runs = [train_policy(rows, policy_config, replace(config, seed=config.seed + RESTART_STRIDE * r))
                 for r in range(restarts)]  # fmt: skip
-        policy, record = min(runs, key=lambda run: run[1]["val_loss"])
+        policy, record = min(runs, key=lambda run: selection_loss(run[1]))
         if restarts > 1:
-            record = {**record, "restart_val_losses": [run[1]["val_loss"] for run in runs]}
+            record = {**record, "restart_selection_losses": [selection_loss(run[1]) for run in runs]}
         save_policy(policy, directory, {**expected, "train": record})
         training_curves(directory / "curve.png", record["history"], f"{task}: behaviour cloning", record["best_epoch"])
     return json.loads((directory / "config.json").read_text())["train"]

@@ -210,10 +210,10 @@ def test_restarts_keep_the_lowest_validation_loss(rows, task_info, tmp_path):
 
     config = BCConfig(max_epochs=3, patience=3)
     record = train_task_policy(rows, task_info, TASK, tmp_path / "p", config, restarts=2)
-    assert len(record["restart_val_losses"]) == 2
-    assert record["val_loss"] == min(record["restart_val_losses"])
+    assert len(record["restart_selection_losses"]) == 2
+    assert record["val_parts"]["chosen"] == min(record["restart_selection_losses"])
     assert record["config"]["seed"] in (0, 1000)
     # resumed with the same restarts; a checkpoint from before restarts existed resumes at 1
     assert train_task_policy(rows, task_info, TASK, tmp_path / "p", config, restarts=2) == record
     single = train_task_policy(rows, task_info, TASK, tmp_path / "q", config)
-    assert "restart_val_losses" not in single
+    assert "restart_selection_losses" not in single
