@@ -38,10 +38,11 @@ def train_task_policy(
 
     ``restarts`` > 1: train that many times (seeds ``seed + 1000 r``) and keep the policy whose
     executed action has the lowest validation loss (:func:`selection_loss`). Measured on the
-    object-frame policy (100 demos, 50 paired episodes): two training seeds of one configuration
-    differed by 14-22 points on place_shape_in_shape_sorter, place_wine_at_rack_location and
-    turn_tap; the executed-action loss picked the better seed for the shape sorter and turn_tap,
-    not for place_wine (the total validation loss picked it for the shape sorter only)."""
+    object-frame policy (100 demos, 100 paired episodes per task, 12 tasks): best of 2 seeds by
+    this loss 79.0 % against 81.8 % for seed 0 alone (-2.8 points [-4.7, -1.0]): it picked the
+    better seed on the shape sorter (+17) and turn_tap (+16) and a much worse one on stack_cups
+    (-53) and push_buttons (-13). Validation on demo states does not predict closed-loop success
+    here, so the default is 1; the option stays for policies where it does."""
     if restarts < 1:
         raise ErilError(f"restarts must be at least 1, got {restarts}")
     rows = expert_rows(frame[frame["task"] == task])
