@@ -26,3 +26,16 @@ def filtered_dataset(tmp_path_factory):
     collect(CollectConfig(tasks=["push_buttons"], demos=16, out=str(out), seed=5, shard_size=8), command="test")
     filter_dataset(out, plots=False)
     return out
+
+
+@pytest.fixture
+def one_line_error(capsys):
+    """Reads the command's one error line (progress bars aside) and checks there is no traceback."""
+
+    def read() -> str:
+        err = capsys.readouterr().err
+        errors = [line for line in err.replace("\r", "\n").splitlines() if line.startswith("error: ")]
+        assert len(errors) == 1 and "Traceback" not in err, err
+        return errors[0]
+
+    return read

@@ -17,13 +17,6 @@ from eril.data.schema import DatasetError
 NEW = [m.column for m in measures.MEASURES.values() if m.column != "action_work"]
 
 
-def one_line_error(capsys) -> str:
-    err = capsys.readouterr().err
-    errors = [line for line in err.replace("\r", "\n").splitlines() if line.startswith("error: ")]
-    assert len(errors) == 1 and "Traceback" not in err, err
-    return errors[0]
-
-
 def test_collection_labels_every_measure_in_its_own_column(small_dataset):
     root, _ = small_dataset
     columns = set(pq.read_schema(next((root / "data").glob("*/shard-*.parquet"))).names)
@@ -64,7 +57,9 @@ def old_dataset(small_dataset, tmp_path):
     return copy
 
 
-def test_a_dataset_from_before_the_measures_loads_and_refuses_other_measures(old_dataset, tmp_path, capsys):
+def test_a_dataset_from_before_the_measures_loads_and_refuses_other_measures(
+    one_line_error, old_dataset, tmp_path, capsys
+):
     frame = load_key_actions(old_dataset)
     assert "action_work" in frame.columns and not set(NEW) & set(frame.columns)
     assert measures.require_column(frame, "work") == "action_work"  # the paper's measure works as before
@@ -80,7 +75,7 @@ def test_a_dataset_from_before_the_measures_loads_and_refuses_other_measures(old
     ]  # fmt: skip
     for command in commands:
         assert main(command) == 2
-        line = one_line_error(capsys)
+        line = one_line_error()
         assert "collected before" in line and "re-collect" in line and command[-1] in line, line
     assert not (tmp_path / "p").exists() and not (tmp_path / "f").exists()  # refused before writing
 
@@ -105,21 +100,21 @@ def test_a_resumed_old_collection_with_new_shards_is_refused_for_new_measures(sm
         ["finetune", "DATA", "--policy", "OUT", "--predictor", "OUT", "--out", "OUT", "--measure", "joules"],
     ],
 )
-def test_an_unknown_measure_is_one_line_listing_the_measures(small_dataset, tmp_path, capsys, command):
+def test_an_unknown_measure_is_one_line_listing_the_measures(one_line_error, small_dataset, tmp_path, command):
     command = [str(small_dataset[0]) if c == "DATA" else str(tmp_path / "o") if c == "OUT" else c for c in command]
     assert main(command) == 2
-    line = one_line_error(capsys)
+    line = one_line_error()
     assert "unknown measure 'joules'" in line and all(name in line for name in measures.names())
     assert not (tmp_path / "o").exists()
 
 
-def test_bad_measure_constants_are_refused_before_collecting(tmp_path, capsys):
+def test_bad_measure_constants_are_refused_before_collecting(one_line_error, tmp_path):
     params = tmp_path / "params.json"
     params.write_text(json.dumps({"copper_loss": {"resistance_ohm": [1.0]}}))
     out = tmp_path / "ds"
     assert main(["collect", "--tasks", "push_buttons", "--demos", "1", "--out", str(out), "--measure-params",
                  str(params)]) == 2  # fmt: skip
-    assert "7 finite numbers" in one_line_error(capsys)
+    assert "7 finite numbers" in one_line_error()
     assert not out.exists()
 
 

@@ -24,14 +24,6 @@ from eril.resume import check_or_retrain, dataset_fingerprint, file_digest, fram
 FAST = ["--max-epochs", "3", "--unfiltered"]
 
 
-def one_line_error(capsys) -> str:
-    """The command's one error line (progress bars aside), and no traceback."""
-    err = capsys.readouterr().err
-    errors = [line for line in err.replace("\r", "\n").splitlines() if line.startswith("error: ")]
-    assert len(errors) == 1 and "Traceback" not in err, err
-    return errors[0]
-
-
 @pytest.fixture(scope="module")
 def other_dataset(tmp_path_factory):
     """Another push_buttons dataset (other seed): same task, other demonstrations."""
@@ -74,14 +66,16 @@ def test_check_or_retrain(tmp_path):
     assert len(file_digest(d / "config.json")) == 64
 
 
-def test_train_predictor_refuses_another_dataset_in_the_same_out(predictor, small_dataset, other_dataset, capsys):
+def test_train_predictor_refuses_another_dataset_in_the_same_out(
+    one_line_error, predictor, small_dataset, other_dataset, capsys
+):
     weights = predictor / "unfiltered" / "push_buttons" / "model.safetensors"
     digest = file_digest(weights)
     assert main(["train-predictor", str(small_dataset[0]), "--out", str(predictor), *FAST]) == 0  # resume: kept
     assert file_digest(weights) == digest
     capsys.readouterr()
     assert main(["train-predictor", str(other_dataset), "--out", str(predictor), *FAST]) == 2
-    err = one_line_error(capsys)
+    err = one_line_error()
     assert "other inputs or settings" in err and "data" in err and "--overwrite" in err
     assert file_digest(weights) == digest  # the old model is neither kept silently nor replaced
     assert json.loads((predictor / "train_config.json").read_text())["dataset"] == str(small_dataset[0])
@@ -91,10 +85,10 @@ def test_train_predictor_refuses_another_dataset_in_the_same_out(predictor, smal
     assert main(["train-predictor", str(small_dataset[0]), "--out", str(predictor), *FAST, "--overwrite"]) == 0
 
 
-def test_other_settings_are_refused_too(predictor, small_dataset, capsys):
+def test_other_settings_are_refused_too(one_line_error, predictor, small_dataset):
     args = ["train-predictor", str(small_dataset[0]), "--out", str(predictor), "--unfiltered", "--max-epochs", "4"]
     assert main(args) == 2
-    assert "max_epochs: 3 -> 4" in one_line_error(capsys)
+    assert "max_epochs: 3 -> 4" in one_line_error()
 
 
 def test_predictor_carries_task_and_inputs_and_refuses_another_task(predictor):
@@ -173,12 +167,12 @@ def test_a_config_with_another_model_shape_is_refused(ckpt):
         (["filter", "{ds}", "--min-samples", "0"], "--min-samples must be"),
     ],
 )
-def test_bad_numbers_are_refused_before_any_work(small_dataset, tmp_path, capsys, command, message):
+def test_bad_numbers_are_refused_before_any_work(one_line_error, small_dataset, tmp_path, command, message):
     out = tmp_path / "never"
     argv = [a.format(ds=small_dataset[0], out=out) for a in command]
     before = sorted(p.stat().st_mtime_ns for p in small_dataset[0].rglob("*"))
     assert main(argv) == 2
-    assert message in one_line_error(capsys)
+    assert message in one_line_error()
     assert not out.exists()
     assert sorted(p.stat().st_mtime_ns for p in small_dataset[0].rglob("*")) == before  # nothing written
 
@@ -205,7 +199,9 @@ def _edit_config(directory, **changes):
     (directory / "config.json").write_text(json.dumps(meta))
 
 
-def test_finetune_keys_on_the_predictor_content_and_refuses_another_task(small_dataset, predictor, tmp_path, capsys):
+def test_finetune_keys_on_the_predictor_content_and_refuses_another_task(
+    one_line_error, small_dataset, predictor, tmp_path, capsys
+):
     import torch.nn as nn  # noqa: F401  (torch is needed by the policy trainer below)
 
     policies = tmp_path / "policies"
@@ -227,16 +223,18 @@ def test_finetune_keys_on_the_predictor_content_and_refuses_another_task(small_d
     save_file(weights, pred / "unfiltered" / "push_buttons" / "model.safetensors")
     capsys.readouterr()
     assert main(base) == 2
-    assert "predictor_digest" in one_line_error(capsys)
+    assert "predictor_digest" in one_line_error()
     assert main([*base, "--overwrite"]) == 0 and file_digest(tuned) != digest
     # A turn_tap predictor put where push_buttons' belongs is refused.
     _edit_config(pred / "unfiltered" / "push_buttons", tasks=["turn_tap"])
     assert main([*base, "--overwrite"]) == 2
-    assert "trained for ['turn_tap'], not 'push_buttons'" in one_line_error(capsys)
+    assert "trained for ['turn_tap'], not 'push_buttons'" in one_line_error()
     assert torch.isfinite(next(iter(load_file(tuned).values()))).all()
 
 
-def test_train_policy_refuses_a_checkpoint_made_with_other_policy_defaults(small_dataset, tmp_path, capsys):
+def test_train_policy_refuses_a_checkpoint_made_with_other_policy_defaults(
+    one_line_error, small_dataset, tmp_path, capsys
+):
     """A policy default that changed since the checkpoint (same command, same data) is noticed."""
     out = tmp_path / "policies"
     args = ["train-policy", str(small_dataset[0]), "--out", str(out), "--tasks", "push_buttons", "--max-epochs", "3"]
@@ -248,4 +246,4 @@ def test_train_policy_refuses_a_checkpoint_made_with_other_policy_defaults(small
     (out / "push_buttons" / "config.json").write_text(json.dumps(meta))
     capsys.readouterr()
     assert main(args) == 2
-    assert "policy (temperature: 2.0 -> 1.0)" in one_line_error(capsys)
+    assert "policy (temperature: 2.0 -> 1.0)" in one_line_error()

@@ -38,14 +38,6 @@ def data_shard(root, i=0):
     return sorted((root / "data" / "push_buttons").glob("shard-*.parquet"))[i]
 
 
-def one_line_error(capsys) -> str:
-    """The command's one error line (progress bars aside), and no traceback."""
-    err = capsys.readouterr().err
-    errors = [line for line in err.replace("\r", "\n").splitlines() if line.startswith("error: ")]
-    assert len(errors) == 1 and "Traceback" not in err, err
-    return errors[0]
-
-
 def same_settings(root, config) -> CollectConfig:
     return CollectConfig(**{**config.__dict__, "out": str(root)})
 
@@ -55,13 +47,13 @@ def snapshot(root: Path) -> dict:
 
 
 # ------------------------------------------------------------------ case 1
-def test_truncated_shard_then_delete_and_rerun_restores_every_key_action(copy, small_dataset, capsys):
+def test_truncated_shard_then_delete_and_rerun_restores_every_key_action(one_line_error, copy, small_dataset):
     full = load_key_actions(small_dataset[0])
     path = data_shard(copy, 1)
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
     assert main(["inspect", str(copy)]) == 2
-    assert path.name in one_line_error(capsys)
+    assert path.name in one_line_error()
     path.unlink()  # what the message says: delete it (or not) and rerun the same collect
     with pytest.raises(DatasetError, match=f"{path.name} is missing"):
         load_key_actions(copy)
@@ -161,7 +153,7 @@ def test_two_racing_collectors_never_duplicate_episodes(tmp_path):
 
 
 # ------------------------------------------------------------------ case 6
-def test_resumed_filtered_dataset_asks_for_the_filter_again(copy, small_dataset, tmp_path, capsys):
+def test_resumed_filtered_dataset_asks_for_the_filter_again(one_line_error, copy, small_dataset, tmp_path):
     from eril.data.filtering import FilterConfig, filter_dataset
 
     filter_dataset(copy, FilterConfig(min_cluster_size_floor=2, min_samples=2), plots=False)
@@ -173,7 +165,7 @@ def test_resumed_filtered_dataset_asks_for_the_filter_again(copy, small_dataset,
         frame = load_key_actions(copy)
     assert "atypical" not in frame.columns
     rc = main(["train-predictor", str(copy), "--out", str(tmp_path / "pred"), "--max-epochs", "2"])
-    assert rc == 2 and "eril filter" in one_line_error(capsys)  # not TypeError: bad operand for ~
+    assert rc == 2 and "eril filter" in one_line_error()  # not TypeError: bad operand for ~
 
 
 # ------------------------------------------------------------------ case 7
@@ -189,11 +181,11 @@ def test_resumed_filtered_dataset_asks_for_the_filter_again(copy, small_dataset,
         (["--demos", "-3"], "--demos must be"),
     ],
 )
-def test_bad_settings_write_nothing(tmp_path, capsys, args, message):
+def test_bad_settings_write_nothing(one_line_error, tmp_path, args, message):
     out = tmp_path / "stub"
     base = ["collect", "--tasks", "push_buttons", "--demos", "2", "--out", str(out)]
     assert main(base + args) == 2
-    assert message in one_line_error(capsys)
+    assert message in one_line_error()
     assert not out.exists()  # no meta/info.json to block the correct command
 
 
@@ -221,23 +213,23 @@ def test_read_only_complete_dataset(copy, small_dataset):
 @pytest.mark.parametrize(
     "content, message", [(b"\x89PNG\r\n\x1a\n\x00\xff", "is not text"), (b"[1, 2]", "holds a JSON list")]
 )
-def test_binary_or_non_object_info_json(copy, capsys, content, message):
+def test_binary_or_non_object_info_json(one_line_error, copy, content, message):
     (copy / "meta" / "info.json").write_bytes(content)
     assert main(["inspect", str(copy)]) == 2
-    assert "info.json" in (err := one_line_error(capsys)) and message in err
+    assert "info.json" in (err := one_line_error()) and message in err
     assert main(["collect", "--tasks", "push_buttons", "--demos", "6", "--out", str(copy)]) == 2
-    assert message in one_line_error(capsys)
+    assert message in one_line_error()
 
 
-def test_out_is_a_file_or_not_writable(tmp_path, capsys):
+def test_out_is_a_file_or_not_writable(one_line_error, tmp_path):
     file = tmp_path / "a_file"
     file.write_text("x")
     assert main(["collect", "--tasks", "push_buttons", "--demos", "1", "--out", str(file)]) == 2
-    assert "is a file, not a directory" in one_line_error(capsys)
+    assert "is a file, not a directory" in one_line_error()
     assert main(["collect", "--tasks", "push_buttons", "--demos", "1", "--out", str(file / "sub")]) == 2
-    assert "cannot write into" in one_line_error(capsys)
+    assert "cannot write into" in one_line_error()
     assert main(["collect", "--tasks", "push_buttons", "--demos", "1", "--out", "/proc/eril-not-writable"]) == 2
-    assert "cannot write into" in one_line_error(capsys)
+    assert "cannot write into" in one_line_error()
 
 
 def test_resuming_a_dataset_of_an_older_eril_is_refused(copy, small_dataset):

@@ -13,13 +13,6 @@ from eril.predictor.train import PredictorConfig, split_episodes, task_rows
 FAST = ["--max-epochs", "3", "--unfiltered"]
 
 
-def one_line_error(capsys) -> str:
-    err = capsys.readouterr().err
-    errors = [line for line in err.replace("\r", "\n").splitlines() if line.startswith("error: ")]
-    assert len(errors) == 1 and "Traceback" not in err, err
-    return errors[0]
-
-
 @pytest.fixture(scope="module")
 def copper_predictor(small_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("pred") / "copper"
@@ -49,7 +42,9 @@ def test_default_measure_keeps_the_resume_key_of_older_checkpoints(small_dataset
     assert (out / "unfiltered" / "push_buttons" / "model.safetensors").read_bytes() == weights  # resumed
 
 
-def test_finetuning_refuses_a_predictor_of_another_measure(small_dataset, copper_predictor, tmp_path, capsys):
+def test_finetuning_refuses_a_predictor_of_another_measure(
+    one_line_error, small_dataset, copper_predictor, tmp_path, capsys
+):
     policies = tmp_path / "policies"
     rc = main(["train-policy", str(small_dataset[0]), "--out", str(policies), "--tasks", "push_buttons",
                "--max-epochs", "3"])  # fmt: skip
@@ -59,7 +54,7 @@ def test_finetuning_refuses_a_predictor_of_another_measure(small_dataset, copper
     base += ["--unfiltered-predictor", "--max-epochs", "2", "--out", str(tmp_path / "ft")]
     capsys.readouterr()
     assert main(base) == 2
-    line = one_line_error(capsys)
+    line = one_line_error()
     assert "predicts the measure 'copper_loss'" in line and "--measure copper_loss" in line
     assert main([*base, "--measure", "copper_loss", "--formulation", "per_waypoint"]) == 0
     meta = json.loads((tmp_path / "ft" / "push_buttons" / "config.json").read_text())
