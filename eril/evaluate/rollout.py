@@ -42,7 +42,7 @@ import eril
 from eril import measures
 from eril.errors import ErilError
 from eril.evaluate import stats
-from eril.finetune.refine import RefineConfig, refined
+from eril.finetune.refine import RefineConfig, refined, task_predictor
 from eril.parallel import ParallelConfig, die_with_parent, run_units
 from eril.policy.base import KeyframePolicy
 from eril.policy.checkpoint import load_policy
@@ -366,8 +366,6 @@ def run_unit(job: UnitJob) -> tuple[str, int, int, list[dict]]:
     if policy is None:
         policy = _POLICIES[(directory, job.digest)] = load_policy(directory)[0]
     if job.refine is not None:
-        from eril.finetune.refine import RefineConfig, refined
-
         policy = refined(policy, job.task, RefineConfig(**job.refine))
     cameras = policy_cameras(policy)
     env = _ENVS.get((job.task, cameras))
@@ -465,7 +463,7 @@ def evaluate(
     if refine is not None:
         refine_fields = {**asdict(refine), "predictor_dir": str(Path(refine.predictor_dir).resolve())}
         for t in tasks:  # a missing or foreign predictor fails now; its digest joins the resume key
-            refined(load_policy(policy_dir / t)[0], t, refine)
+            task_predictor(refine, t)
             digest = checkpoint_digest(Path(refine.predictor_dir) / t)
             settings[t]["refine"] = {**refine_fields, "predictor_sha256": digest}
     root = Path(out) if out is not None else None

@@ -67,12 +67,7 @@ class RefinedPolicy:
     """A keyframe policy whose free-space key actions are refined with a frozen predictor."""
 
     def __init__(self, policy, predictor: EnergyPredictor, config: RefineConfig):
-        if predictor.config.get("extra_dim"):
-            raise ConfigError(
-                "refinement needs a predictor of (state, action, k) only; this one also reads the policy's "
-                "features (the internal-features ablation)"
-            )
-        self.policy, self.predictor, self.config = policy, predictor.freeze(), config
+        self.policy, self.predictor, self.config = policy, _plain(predictor).freeze(), config
         self.cameras = getattr(policy, "cameras", ())
 
     def reset(self) -> None:
@@ -85,8 +80,21 @@ class RefinedPolicy:
         return refine_position(self.predictor, observation["robot_state"], action, k, self.config)
 
 
+def _plain(predictor: EnergyPredictor) -> EnergyPredictor:
+    if predictor.config.get("extra_dim"):
+        raise ConfigError(
+            "refinement needs a predictor of (state, action, k) only; this one also reads the policy's "
+            "features (the internal-features ablation)"
+        )
+    return predictor
+
+
+def task_predictor(config: RefineConfig, task: str) -> EnergyPredictor:
+    """The task's predictor under ``config.predictor_dir``; a missing, foreign or feature-reading one
+    is refused with its path."""
+    return _plain(load_predictor(Path(config.predictor_dir) / task, task=task)[0])
+
+
 def refined(policy, task: str, config: RefineConfig) -> RefinedPolicy:
     """``policy`` (for ``task``) wrapped with the task's predictor under ``config.predictor_dir``."""
-    directory = Path(config.predictor_dir) / task
-    predictor, _ = load_predictor(directory, task=task)
-    return RefinedPolicy(policy, predictor, config)
+    return RefinedPolicy(policy, task_predictor(config, task), config)

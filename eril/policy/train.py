@@ -4,8 +4,7 @@ AdamW with weight decay on the policy's L_task, minibatches, a constant learning
 ``lr_schedule="cosine"``, a decay over ``max_epochs``: measured on the object-frame policy it
 helped push_buttons and stack_blocks by ~20 points and took light_bulb_in from 60 to 2 %, a late
 frame losing its competition once the rate fell), early stopping on validation episodes (split
-by episode, never by key action) on the executed action's loss where the policy reports one,
-the best epoch's weights kept.
+by episode, never by key action), the best epoch's weights kept.
 """
 
 from __future__ import annotations
@@ -75,13 +74,10 @@ def split_train_val(episodes: np.ndarray, val_fraction: float, seed: int) -> tup
 
 
 def evaluate_loss(policy: KeyframePolicy, batch: dict[str, torch.Tensor]) -> tuple[float, dict]:
-    """The validation figure early stopping watches: the L_task of the EXECUTED action where a
-    policy reports it as ``parts["executed"]`` (a policy with several candidate predictions also
-    trains the ones it does not execute), else its training loss."""
     policy.eval()
     with torch.no_grad():
         loss, parts = policy.imitation_loss(policy(batch), batch)
-    return float(parts.get("executed", loss)), parts
+    return float(loss), parts
 
 
 def policy_config_for(task: str, task_info: dict, config: BCConfig) -> PolicyConfig:
