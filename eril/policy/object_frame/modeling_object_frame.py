@@ -25,12 +25,16 @@ losses (plus a small L1 share for every frame), and the scores learn those softm
 compete on the base's loss (a frame wins where the target is a fixed offset in it; a TCP
 frame's residual that memorises where the button was must not win), rotations on the mean of
 the base's and the full prediction's (a grasp yaw centred in the wrist's range depends on where
-the arm is, which only the residual sees). Measured on 50 paired episodes per task (100 demos):
-push_buttons 60 -> 96 %, light_bulb_in 60 -> 82 %, stack_blocks 56 -> 86 %, stack_cups 78 ->
-88 %. After a warm-up the frames that place no sample within 20 cm and turn none within 5 deg
-are pruned. Everything is translation- and yaw-equivariant by construction, which is what
-generalises over object poses from 100 demos; the executed action stays differentiable in the
-network's parameters for the energy regulariser.
+the arm is, which only the residual sees). Measured against one frame for both (chosen on the
+mean), 100 demos, 100 paired episodes per task, one training seed: push_buttons 63 -> 96 %,
+stack_blocks 64 -> 90 %, light_bulb_in 62 -> 75 %, stack_cups 71 -> 84 %, close_jar 50 -> 61 %,
+but place_shape_in_shape_sorter 65 -> 28 %, place_wine_at_rack_location 84 -> 68 %, turn_tap
+100 -> 80 % (a second training seed: 46, 92 and 94 % on 50 of those scenes); the 12-task mean
+79.9 -> 81.8 %, +1.9 points [-0.7, +4.5]. After a warm-up the frames that place no sample
+within 20 cm and turn none within 5 deg are pruned. Everything is translation- and
+yaw-equivariant by construction, which is what generalises over object poses from 100 demos;
+the executed action stays differentiable in the network's parameters for the energy
+regulariser.
 
 L_task = ||dp||^2 / s^2 + (1 - <q, q*>^2) / sin^2(r / 2) + BCE(gripper) + BCE(collision), with
 s = 1 cm and r = 5 deg: a 1 cm and a 5 deg error cost the same.
