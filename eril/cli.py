@@ -76,6 +76,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         workers=args.workers,
         seed=args.seed,
         cameras=[c for c in args.cameras.split(",") if c] if args.cameras else [],
+        point_cloud=args.point_cloud,
         shard_size=args.shard_size,
         counterfactuals=args.counterfactuals,
         measure_params=_measure_params(args.measure_params),
@@ -179,7 +180,17 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     from eril.tasks.registry import parse_task_list
 
     tasks = parse_task_list(args.tasks) if args.tasks else None
-    config = BCConfig(policy=args.policy, seed=args.seed, max_epochs=args.max_epochs)
+    config = BCConfig(
+        policy=args.policy,
+        seed=args.seed,
+        max_epochs=args.max_epochs,
+        patience=args.patience,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        max_minutes=args.max_minutes,
+        device=args.device,
+        threads=args.threads,
+    )
     print(train_policies(args.dataset, args.out, tasks, config, overwrite=args.overwrite, restarts=args.restarts))
     print(f"{args.policy} policies in {args.out}/<task>")
     return 0
@@ -359,7 +370,9 @@ def _add_backend(parser: argparse.ArgumentParser) -> None:
         help="where work units run: local (a process pool of --workers, the default) or ray (a local Ray instance "
         "of --workers CPUs, or the cluster at --address; pip install -e '.[ray]'); the same results either way",
     )
-    parser.add_argument("--address", default=None, help="ray: address of an existing cluster (e.g. auto, ray://host:10001)")
+    parser.add_argument(
+        "--address", default=None, help="ray: address of an existing cluster (e.g. auto, ray://host:10001)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -391,6 +404,13 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--workers", type=int, default=1, help="worker processes")
     col.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds derive from it)")
     col.add_argument("--cameras", default="", help="comma-separated cameras to store at each keyframe")
+    col.add_argument(
+        "--point-cloud",
+        type=int,
+        default=0,
+        metavar="N",
+        help="store the fused cloud of N points of the four RLBench cameras at each keyframe (visual policies)",
+    )
     col.add_argument("--shard-size", type=int, default=10, help="episodes per shard file")
     col.add_argument(
         "--counterfactuals",
@@ -437,9 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--tasks", default=None, help="'all' or comma-separated names (default: all in the dataset)")
     tp.add_argument("--unfiltered", action="store_true", help="train on all successful samples (no HDBSCAN)")
     tp.add_argument("--ablation", action="store_true", help="also train the other variant: filtered vs unfiltered")
-    tp.add_argument(
-        "--expert-only", action="store_true", help="leave out counterfactual rows (the paper's predictor)"
-    )
+    tp.add_argument("--expert-only", action="store_true", help="leave out counterfactual rows (the paper's predictor)")
     tp.add_argument("--shared", action="store_true", help="also train one shared model with a task embedding")
     _add_measure(tp, "the predictor learns")
     tp.add_argument("--max-epochs", type=int, default=3000)
@@ -472,6 +490,14 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"registered policy (eril/policy/<name>/): {', '.join(registered_policies())}; default {DEFAULT_POLICY}",
     )
     tpol.add_argument("--max-epochs", type=int, default=400)
+    tpol.add_argument("--patience", type=int, default=100, help="epochs without a better validation loss")
+    tpol.add_argument("--batch-size", type=int, default=64)
+    tpol.add_argument("--lr", type=float, default=1e-3)
+    tpol.add_argument(
+        "--max-minutes", type=float, default=None, help="stop each task's training after this many minutes"
+    )
+    tpol.add_argument("--device", default="cpu", help="cpu, or cuda where a GPU exists")
+    tpol.add_argument("--threads", type=int, default=1, help="torch threads per training")
     tpol.add_argument(
         "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"
     )

@@ -84,7 +84,7 @@ from eril.finetune.run import finetune_task
 from eril.layout import RunLayout
 from eril.parallel import die_with_parent
 from eril.policy.checkpoint import load_policy
-from eril.policy.data import policy_batch
+from eril.policy.data import attach_clouds, policy_batch
 from eril.policy.run import train_task_policy
 from eril.policy.train import BCConfig
 from eril.predictor.run import train_task_predictor
@@ -232,7 +232,8 @@ def train_task(job: tuple[ReproduceConfig, str]) -> str:
         train_task_predictor(rows, [task], run.predictor(kind, task), pconf, f"{task} ({kind})")
     # 2. the pretrained baselines: behaviour cloning, one per training seed
     for s in range(config.train_seeds):
-        train_task_policy(frame, info["tasks"][task], task, run.policy(layout.BASELINE, s, task), config.bc_config(s))
+        directory = run.policy(layout.BASELINE, s, task)
+        train_task_policy(frame, info["tasks"][task], task, directory, config.bc_config(s), dataset=run.dataset)
     # 3. the internal-features predictor: inputs extended with baseline seed 0's hidden features
     internal = _train_internal_predictor(config, run, rows, task)
     # 4. fine-tuned variants
@@ -250,13 +251,14 @@ def train_task(job: tuple[ReproduceConfig, str]) -> str:
                 run.predictor(variant.predictor, task),
                 run.policy(variant.name, s, task),
                 fconf,
+                dataset=run.dataset,
             )
     # 5. data efficiency: the baseline (seed 0) on the first n demos of the task
     for n in data_efficiency_points(config):
         if n < config.demos:
             subset = frame[frame["episode"] < n]
             directory = run.data_efficiency(n).policy(layout.BASELINE, 0, task)
-            train_task_policy(subset, info["tasks"][task], task, directory, config.bc_config(0))
+            train_task_policy(subset, info["tasks"][task], task, directory, config.bc_config(0), dataset=run.dataset)
     return task
 
 
@@ -266,7 +268,8 @@ def _train_internal_predictor(config: ReproduceConfig, run: RunLayout, rows, tas
 
     policy, _ = load_policy(run.policy(layout.BASELINE, 0, task))
     with torch.no_grad():
-        features = getattr(policy(policy_batch(rows)), "features", None)
+        batch = policy_batch(attach_clouds(rows, run.dataset, policy.config), policy.config)
+        features = getattr(policy(batch), "features", None)
     if features is None:
         return False
     pconf = replace(config.predictor, filtered=True, seed=config.seed)

@@ -28,6 +28,16 @@ def filtered_dataset(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="session")
+def cloud_dataset(tmp_path_factory):
+    """A real push_buttons dataset of 8 episodes with a 1,024-point camera cloud at each keyframe."""
+    from eril.data.collect import CollectConfig, collect
+
+    out = tmp_path_factory.mktemp("ds") / "push_cloud"
+    collect(CollectConfig(tasks=["push_buttons"], demos=8, out=str(out), seed=7, point_cloud=1024), command="test")
+    return out
+
+
 @pytest.fixture
 def one_line_error(capsys):
     """Reads the command's one error line (progress bars aside) and checks there is no traceback."""

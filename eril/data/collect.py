@@ -41,6 +41,7 @@ from eril.data.counterfactuals import SnapshotRecorder, counterfactual_rows
 from eril.data.keyframes import keypoint_discovery, tick_frames
 from eril.data.schema import DatasetError
 from eril.parallel import ParallelConfig, die_with_parent, run_units
+from eril.sim.point_cloud import CLOUD_CAMERAS, encode_cloud, fuse_point_cloud
 from eril.tasks.demo import DemoRecord, DemoRunner
 from eril.tasks.registry import task_class
 
@@ -55,6 +56,9 @@ class CollectConfig:
     backend: str = "local"  # where shards run (eril.parallel): a local process pool, or "ray"
     address: str | None = None  # ray: the cluster's address; None: a local Ray instance with `workers` CPUs
     cameras: list[str] = field(default_factory=list)
+    # Points of the fused cloud of RLBench's four cameras stored at each keyframe (0: none), the
+    # input of the visual policy (eril.sim.point_cloud).
+    point_cloud: int = 0
     shard_size: int = 10
     max_attempts: int = 10
     counterfactuals: int = 0  # perturbed actions executed from each key action's state (eril.data.counterfactuals)
@@ -82,6 +86,8 @@ class CollectConfig:
             raise DatasetError(f"unknown cameras {unknown}; available: {', '.join(CAMERA_NAMES)}")
         if len(set(self.cameras)) != len(self.cameras):
             raise DatasetError(f"--cameras names a camera twice: {self.cameras}")
+        if isinstance(self.point_cloud, bool) or not isinstance(self.point_cloud, int) or self.point_cloud < 0:
+            raise DatasetError(f"--point-cloud must be a number of points (0: none), got {self.point_cloud!r}")
         measures.parse_params(self.measure_params)
         self.parallel()
 
@@ -94,6 +100,8 @@ class CollectConfig:
         out = {k: v for k, v in asdict(self).items() if k not in ("out", "workers", "backend", "address")}
         if not self.counterfactuals:  # a collection without them is what collections were before the option
             del out["counterfactuals"]
+        if not self.point_cloud:  # a collection without clouds is what collections were before the option
+            del out["point_cloud"]
         if not self.measure_params:  # the default constants: what collections were before the option
             del out["measure_params"]
         return out
@@ -128,7 +136,8 @@ def plan_shards(config: CollectConfig) -> list[tuple[str, int, int]]:
 
 
 def shard_kinds(config: CollectConfig) -> tuple[str, ...]:
-    return ("data", "images", "episodes") if config.cameras else ("data", "episodes")
+    kinds = ["data"] + (["images"] if config.cameras else []) + (["clouds"] if config.point_cloud else [])
+    return (*kinds, "episodes")
 
 
 def shard_done(root: Path, task: str, start: int, end: int, kinds: tuple[str, ...] = ("data", "episodes")) -> bool:
@@ -243,26 +252,38 @@ def collect_shard(job: tuple[CollectConfig, str, int, int]) -> Shard:
     if runner is None:
         runner = _RUNNERS[task] = DemoRunner(task)
     rig = None
-    if config.cameras:
+    if config.cameras or config.point_cloud:
         from eril.sim.cameras import CameraRig
 
         rig = CameraRig(runner.sim.model)
     columns: dict[str, list] = {name: [] for name in schema.KEY_ACTION_SCHEMA.names}
     episodes: dict[str, list] = {name: [] for name in schema.EPISODE_SCHEMA.names}
     images: dict[str, list] = {name: [] for name in schema.IMAGE_SCHEMA.names}
+    clouds: dict[str, list] = {name: [] for name in schema.CLOUD_SCHEMA.names}
     successes, steps = 0, 0
     try:
         for episode in range(start, end):
             seed = episode_seed(config.seed, task, episode)
             shots: list[tuple[int, str, bytes, bytes]] = []
+            fused: list[tuple[int, bytes]] = []
 
-            def snap(k: int, shots: list = shots) -> None:
+            def snap(k: int, shots: list = shots, fused: list = fused) -> None:
+                frames = {}
+                for cam in dict.fromkeys([*config.cameras, *(CLOUD_CAMERAS if config.point_cloud else ())]):
+                    frames[cam] = rig.render(runner.sim.data, cam)
                 for cam in config.cameras:
-                    frame = rig.render(runner.sim.data, cam)
+                    frame = frames[cam]
                     depth_mm = np.nan_to_num(frame.depth * 1000.0, posinf=0.0).clip(0, 65535).astype(np.uint16)
                     shots.append((k, cam, _png(frame.rgb), _png(depth_mm)))
+                if config.point_cloud:
+                    cloud = fuse_point_cloud([frames[c] for c in CLOUD_CAMERAS], config.point_cloud)
+                    fused.append((k, encode_cloud(cloud)))
 
-            on_attempt, before_action = (lambda _a, shots=shots: shots.clear()), (snap if rig is not None else None)
+            def new_attempt(_a, shots: list = shots, fused: list = fused) -> None:
+                shots.clear()
+                fused.clear()
+
+            on_attempt, before_action = new_attempt, (snap if rig is not None else None)
             recorder = None
             if config.counterfactuals:
                 recorder = SnapshotRecorder(runner, before_action, on_attempt)
@@ -288,6 +309,9 @@ def collect_shard(job: tuple[CollectConfig, str, int, int]) -> Shard:
             for k, cam, rgb, depth in shots:
                 for name, value in zip(images, (task, episode, k, cam, rgb, depth), strict=True):
                     images[name].append(value)
+            for k, points in fused:
+                for name, value in zip(clouds, (task, episode, k, config.point_cloud, points), strict=True):
+                    clouds[name].append(value)
             successes += int(record.success)
             steps += n
     finally:
@@ -296,6 +320,8 @@ def collect_shard(job: tuple[CollectConfig, str, int, int]) -> Shard:
     tables = {"data": pa.Table.from_pydict(columns, schema=schema.KEY_ACTION_SCHEMA)}
     if config.cameras:
         tables["images"] = pa.Table.from_pydict(images, schema=schema.IMAGE_SCHEMA)
+    if config.point_cloud:
+        tables["clouds"] = pa.Table.from_pydict(clouds, schema=schema.CLOUD_SCHEMA)
     tables["episodes"] = pa.Table.from_pydict(episodes, schema=schema.EPISODE_SCHEMA)
     return Shard(task, start, end, tables, successes, steps)
 

@@ -32,7 +32,12 @@ REQUIRED_KEY_ACTION_COLUMNS = [
     "episode_success",
 ]
 
-_SCHEMAS = {"data": schema.KEY_ACTION_SCHEMA, "episodes": schema.EPISODE_SCHEMA, "images": schema.IMAGE_SCHEMA}
+_SCHEMAS = {
+    "data": schema.KEY_ACTION_SCHEMA,
+    "episodes": schema.EPISODE_SCHEMA,
+    "images": schema.IMAGE_SCHEMA,
+    "clouds": schema.CLOUD_SCHEMA,
+}
 
 
 def planned_shards(collection: dict) -> list[tuple[str, int, int]]:
@@ -205,6 +210,11 @@ def load_episodes(root: str | Path, tasks: list[str] | None = None) -> pd.DataFr
 
 def load_images(root: str | Path, tasks: list[str] | None = None) -> pd.DataFrame:
     return _load(Path(root), "images", tasks)[0]
+
+
+def load_clouds(root: str | Path, tasks: list[str] | None = None) -> pd.DataFrame:
+    """The fused point cloud at the start of every expert key action (``eril collect --point-cloud N``)."""
+    return _load(Path(root), "clouds", tasks)[0]
 
 
 def decode_png(data: bytes):

@@ -37,7 +37,7 @@ from eril.resume import file_digest
 
 SCHEMA_VERSION = "eril-dataset/1"
 MANIFEST_VERSION = "eril-shard/1"
-SHARD_KINDS = ("data", "episodes", "images")
+SHARD_KINDS = ("data", "episodes", "images", "clouds")
 STATE_DIM = 21  # 7 q, 7 qd, TCP xyz, TCP quaternion xyzw
 ACTION_DIM = 9  # xyz, quaternion xyzw, gripper_open, ignore_collisions
 PERTURBATION_DIM = 8  # position delta, rotation vector, gripper / ignore-collisions flag changes
@@ -105,6 +105,17 @@ IMAGE_SCHEMA = pa.schema(
         ("camera", pa.string()),
         ("rgb_png", pa.binary()),  # 128 x 128 RGB, PNG
         ("depth_mm_png", pa.binary()),  # depth in mm as 16-bit PNG (0 = no return)
+    ]
+)
+
+
+CLOUD_SCHEMA = pa.schema(
+    [
+        ("task", pa.string()),
+        ("episode", pa.int32()),
+        ("k", pa.int32()),
+        ("n_points", pa.int32()),
+        ("points", pa.binary()),  # eril.sim.point_cloud.encode_cloud: float16 xyz [m] + uint8 RGB
     ]
 )
 

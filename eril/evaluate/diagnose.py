@@ -183,7 +183,7 @@ def diagnose(
     for task in tasks:
         policy, _ = load_policy(Path(policy_dir) / task, task=task)
         policy.eval()
-        env = TaskEnv(task, cameras=policy_cameras(policy))
+        env = TaskEnv(task, cameras=policy_cameras(policy), point_cloud=policy.point_cloud_points)
         for episode in tqdm(range(episodes), desc=f"diagnose {task}", leave=False):
             diagnoses.append(diagnose_episode(env, policy, task, episode, seed))
         env.close()

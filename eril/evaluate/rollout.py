@@ -346,13 +346,22 @@ class UnitJob(NamedTuple):
     refine: dict | None = None  # RefineConfig fields: refine free-space actions with a predictor
 
 
-_ENVS: dict[tuple[str, tuple[str, ...]], TaskEnv] = {}
+_ENVS: dict[tuple[str, tuple[str, ...], int], TaskEnv] = {}
 
 
 def policy_cameras(policy: KeyframePolicy) -> tuple[str, ...]:
     """The cameras a policy declares (``policy.cameras``; state policies declare none): the
     environment renders only those."""
     return tuple(getattr(policy, "cameras", ()) or ())
+
+
+def policy_env(task: str, policy: KeyframePolicy) -> TaskEnv:
+    """The environment of ``task`` that observes what ``policy`` reads (cameras, point cloud), cached
+    per process."""
+    key = (task, policy_cameras(policy), int(getattr(policy, "point_cloud_points", 0) or 0))
+    if key not in _ENVS:
+        _ENVS[key] = TaskEnv(task, cameras=key[1], point_cloud=key[2])
+    return _ENVS[key]
 
 
 def _describe_unit(job: UnitJob) -> str:
@@ -367,10 +376,7 @@ def run_unit(job: UnitJob) -> tuple[str, int, int, list[dict]]:
         policy = _POLICIES[(directory, job.digest)] = load_policy(directory)[0]
     if job.refine is not None:
         policy = refined(policy, job.task, RefineConfig(**job.refine))
-    cameras = policy_cameras(policy)
-    env = _ENVS.get((job.task, cameras))
-    if env is None:
-        env = _ENVS[(job.task, cameras)] = TaskEnv(job.task, cameras=cameras)
+    env = policy_env(job.task, policy)
     records = []
     for ep in range(job.start, job.end):
         video = Path(job.video_dir) / job.task / f"episode_{ep:04d}.mp4" if job.video_dir and ep < job.videos else None
@@ -380,9 +386,7 @@ def run_unit(job: UnitJob) -> tuple[str, int, int, list[dict]]:
 
 _RECORD_FIELDS = {f.name for f in fields(EpisodeResult)}
 _REQUIRED_FIELDS = {
-    f.name
-    for f in fields(EpisodeResult)
-    if f.name not in ("work_per_key_action", "initial_state_sha256", "measures_J")
+    f.name for f in fields(EpisodeResult) if f.name not in ("work_per_key_action", "initial_state_sha256", "measures_J")
 }
 
 

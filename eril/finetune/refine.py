@@ -69,6 +69,7 @@ class RefinedPolicy:
     def __init__(self, policy, predictor: EnergyPredictor, config: RefineConfig):
         self.policy, self.predictor, self.config = policy, _plain(predictor).freeze(), config
         self.cameras = getattr(policy, "cameras", ())
+        self.point_cloud_points = getattr(policy, "point_cloud_points", 0)
 
     def reset(self) -> None:
         self.policy.reset()

@@ -18,6 +18,7 @@ from eril.data.dataset import load_key_actions
 from eril.errors import ConfigError, ErilError
 from eril.finetune.finetune import FinetuneConfig, finetune_policy
 from eril.policy.checkpoint import load_policy, save_policy
+from eril.policy.data import attach_clouds
 from eril.predictor.checkpoint import load_predictor, read_config
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
@@ -48,6 +49,7 @@ def finetune_task(
     directory: Path,
     config: FinetuneConfig,
     overwrite: bool = False,
+    dataset: str | Path | None = None,
 ):
     """Fine-tune the policy at ``pretrained`` with the predictor at ``predictor_dir`` into
     ``directory``, unless it is there from these inputs and settings; returns the fine-tuning record."""
@@ -59,6 +61,10 @@ def finetune_task(
             f"{pretrained}: this policy was trained for {policy_meta.get('task')!r}, not {task!r}; "
             f"use the pretrained policy of {task!r}"
         )
+    if policy.config.point_cloud_points:
+        if dataset is None:
+            raise ErilError("the policy reads point clouds: pass the dataset they are in")
+        rows = attach_clouds(rows, dataset, policy.config)
     predictor, predictor_meta = load_predictor(predictor_dir, task=task)
     predicts = predictor_measure(predictor_meta)
     if predicts != config.measure:
@@ -99,7 +105,7 @@ def finetune_policies(
     rows = []
     for task in tqdm(tasks, desc=f"fine-tuning (lambda={config.lam:g})", leave=False):
         record = finetune_task(
-            frame, task, Path(policy_dir) / task, Path(predictor_dir) / task, out / task, config, overwrite
+            frame, task, Path(policy_dir) / task, Path(predictor_dir) / task, out / task, config, overwrite, dataset
         )
         before, after = record["val_before"], record["val_after"]
         rows.append([paper_name(task), before["task"], after["task"], before["energy"], after["energy"]])

@@ -14,6 +14,8 @@ a dict of tensors, built from the inputs the config declares (:mod:`eril.policy.
 - ``task_state`` (B, D): the task's low-dimensional object state (names in the config)
 - ``variation`` (B,) long, ``k`` (B,) long: variation index and key-action index
 - ``<camera>_rgb`` (B, H, W, 3) uint8 and ``<camera>_depth`` (B, H, W) float [m], per declared camera
+- ``point_cloud`` (B, N, 6) float: the fused camera cloud, xyz [m] + RGB [0, 1]
+  (:mod:`eril.sim.point_cloud`), if the config declares ``point_cloud_points``
 - ``action`` (B, 9): the expert key action a*_k (training only)
 """
 
@@ -52,12 +54,15 @@ class PolicyConfig:
     task_state_names: list[str] = field(default_factory=list)  # one per entry of task_state
     inputs: list[str] = field(default_factory=lambda: list(STATE_INPUTS))
     cameras: list[str] = field(default_factory=list)  # camera names whose images the policy reads
+    point_cloud_points: int = 0  # points of the fused camera cloud the policy reads (0: none)
     max_key_actions: int = MAX_KEY_ACTIONS
 
     def __post_init__(self) -> None:
         unknown = [i for i in self.inputs if i not in STATE_INPUTS]
         if unknown:
             raise PolicyConfigError(f"unknown policy inputs {unknown}; known: {list(STATE_INPUTS)} (+ cameras)")
+        if self.point_cloud_points < 0:
+            raise PolicyConfigError(f"point_cloud_points must be at least 0, got {self.point_cloud_points}")
         if self.num_variations < 1:
             raise PolicyConfigError(f"num_variations must be at least 1, got {self.num_variations}")
 
@@ -95,15 +100,19 @@ class PolicyOutput:
     def hard_action(self) -> np.ndarray:
         """(B, 9) numpy action to execute: flags thresholded at 0.5."""
         with torch.no_grad():
-            return torch.cat(
-                [
-                    self.position,
-                    self.quaternion,
-                    (self.gripper_logit > 0).float().unsqueeze(-1),
-                    (self.collision_logit > 0).float().unsqueeze(-1),
-                ],
-                dim=-1,
-            ).numpy()
+            return (
+                torch.cat(
+                    [
+                        self.position,
+                        self.quaternion,
+                        (self.gripper_logit > 0).float().unsqueeze(-1),
+                        (self.collision_logit > 0).float().unsqueeze(-1),
+                    ],
+                    dim=-1,
+                )
+                .cpu()
+                .numpy()
+            )
 
 
 def rotation_weight(rotation_scale_deg: float | None) -> float:
@@ -127,6 +136,11 @@ class KeyframePolicy(nn.Module, ABC):
     def cameras(self) -> tuple[str, ...]:
         """Cameras the policy reads: evaluation renders these and no others."""
         return tuple(self.config.cameras)
+
+    @property
+    def point_cloud_points(self) -> int:
+        """Points of the fused camera cloud the policy reads (0: none): evaluation fuses only then."""
+        return int(self.config.point_cloud_points)
 
     @abstractmethod
     def forward(self, batch: dict[str, torch.Tensor]) -> PolicyOutput: ...
@@ -164,8 +178,10 @@ class KeyframePolicy(nn.Module, ABC):
             return np.concatenate([state[14:21], [float(observation["gripper_open"][0]), 1.0]]).astype(np.float64)
         self.eval()
         with torch.no_grad():
-            return self.forward(observation_batch(observation, variation, k, self.config)).hard_action()[0].astype(
-                np.float64
+            return (
+                self.forward(observation_batch(observation, variation, k, self.config))
+                .hard_action()[0]
+                .astype(np.float64)
             )
 
     def reset(self) -> None:

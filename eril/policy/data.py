@@ -44,7 +44,59 @@ def policy_batch(rows: pd.DataFrame, config: PolicyConfig | None = None, images:
     batch["k"] = torch.tensor(rows["k"].to_numpy(), dtype=torch.long)
     if config is not None and config.cameras:
         batch.update(_camera_batch(rows, config.cameras, images))
+    if config is not None and config.point_cloud_points:
+        batch["point_cloud"] = _cloud_batch(rows, config.point_cloud_points)
     return batch
+
+
+CLOUD_COLUMN = "observation.point_cloud"
+
+
+def attach_clouds(rows: pd.DataFrame, dataset, config: PolicyConfig) -> pd.DataFrame:
+    """``rows`` with the dataset's point cloud of each key action (column ``observation.point_cloud``)
+    when ``config`` reads clouds; unchanged otherwise."""
+    if not config.point_cloud_points or CLOUD_COLUMN in rows.columns:
+        return rows
+    from eril.data.dataset import load_clouds
+
+    info_path = f"{dataset}/clouds"
+    try:
+        clouds = load_clouds(dataset, sorted(rows["task"].unique()))
+    except ErilError as exc:
+        raise ErilError(
+            f"the policy reads a {config.point_cloud_points}-point cloud and {info_path} cannot give it ({exc}); "
+            f"collect with `eril collect --point-cloud {config.point_cloud_points}`"
+        ) from None
+    clouds = clouds.rename(columns={"points": CLOUD_COLUMN})[["task", "episode", "k", "n_points", CLOUD_COLUMN]]
+    # Counterfactual rows share their expert row's state, hence its cloud: many rows to one cloud.
+    merged = rows.merge(clouds, on=["task", "episode", "k"], how="left", validate="many_to_one")
+    merged.index = rows.index  # a left merge keeps the order; keep the labels too
+    expert = merged["episode_success"].astype(bool)
+    missing = expert & merged[CLOUD_COLUMN].isna()
+    if missing.any():
+        first = merged[missing].iloc[0]
+        raise ErilError(
+            f"{info_path} has no cloud for {first['task']} episode {first['episode']} key action {first['k']}: "
+            "the dataset was collected without --point-cloud, or its clouds are incomplete"
+        )
+    sizes = set(merged.loc[expert, "n_points"].astype(int))
+    if sizes != {config.point_cloud_points}:
+        raise ErilError(
+            f"{info_path} holds clouds of {sorted(sizes)} points, the policy reads {config.point_cloud_points}: "
+            f"collect with `eril collect --point-cloud {config.point_cloud_points}` or set the policy's "
+            "point_cloud_points to match"
+        )
+    return merged.drop(columns=["n_points"])
+
+
+def _cloud_batch(rows: pd.DataFrame, n_points: int) -> torch.Tensor:
+    from eril.sim.point_cloud import decode_cloud
+
+    if CLOUD_COLUMN not in rows.columns:
+        raise ErilError("the policy reads point clouds: load the key actions with attach_clouds(rows, dataset, config)")
+    if not len(rows):
+        return torch.zeros((0, n_points, 6))
+    return torch.tensor(np.stack([decode_cloud(b) for b in rows[CLOUD_COLUMN]]))
 
 
 def _camera_batch(rows: pd.DataFrame, cameras: list[str], images: pd.DataFrame | None) -> dict[str, torch.Tensor]:
@@ -86,6 +138,12 @@ def observation_batch(observation: dict[str, np.ndarray], variation: int, k: int
             if name not in observation:
                 raise ErilError(f"the policy reads camera {cam!r}: build the environment with cameras={config.cameras}")
             batch[name] = torch.as_tensor(observation[name])[None]
+    if config.point_cloud_points:
+        if "point_cloud" not in observation:
+            raise ErilError(
+                f"the policy reads a point cloud: build the environment with point_cloud={config.point_cloud_points}"
+            )
+        batch["point_cloud"] = torch.as_tensor(observation["point_cloud"], dtype=torch.float32)[None]
     return batch
 
 

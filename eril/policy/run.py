@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -12,8 +12,8 @@ from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
 from eril.errors import ErilError
 from eril.policy.checkpoint import save_policy
-from eril.policy.data import expert_rows
-from eril.policy.train import BCConfig, policy_config_for, train_policy
+from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows
+from eril.policy.train import BCConfig, policy_config_for, resume_settings, train_policy
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
 from eril.resume import check_or_retrain, frame_fingerprint
@@ -29,7 +29,14 @@ def selection_loss(record: dict) -> float:
 
 
 def train_task_policy(
-    frame, task_info: dict, task: str, directory: Path, config: BCConfig, overwrite: bool = False, restarts: int = 1
+    frame,
+    task_info: dict,
+    task: str,
+    directory: Path,
+    config: BCConfig,
+    overwrite: bool = False,
+    restarts: int = 1,
+    dataset: str | Path | None = None,
 ) -> dict:
     """Behaviour-clone ``task`` into ``directory`` unless it is there from the same demos and
     settings (another dataset or settings there: :class:`eril.errors.ResumeError`, or retrain with
@@ -48,10 +55,15 @@ def train_task_policy(
     rows = expert_rows(frame[frame["task"] == task])
     columns = ["episode", "k", "variation", "observation.state", "observation.task_state", "action"]
     policy_config = policy_config_for(task, task_info, config)
+    if policy_config.point_cloud_points:  # a visual policy: its clouds are part of its inputs' identity
+        if dataset is None:
+            raise ErilError(f"the {config.policy} policy reads point clouds: pass the dataset they are in")
+        rows = attach_clouds(rows, dataset, policy_config)
+        columns.append(CLOUD_COLUMN)
     # The resolved policy configuration (defaults included, as the checkpoint stores it) is part of
     # the key: a checkpoint made when a policy default was different is not silently kept.
     expected = {
-        "bc_config": asdict(config),
+        "bc_config": resume_settings(config),
         "data_fingerprint": frame_fingerprint(rows[columns]),
         "policy": json.loads(json.dumps(policy_config.to_dict())),
     }
@@ -84,7 +96,9 @@ def train_policies(
     tasks = tasks or sorted(frame["task"].unique())
     rows = []
     for task in tqdm(tasks, desc="behaviour cloning", leave=False):
-        record = train_task_policy(frame, info["tasks"][task], task, out / task, config, overwrite, restarts)
+        record = train_task_policy(
+            frame, info["tasks"][task], task, out / task, config, overwrite, restarts, dataset=dataset
+        )
         rows.append(
             [
                 paper_name(task),

@@ -9,6 +9,7 @@ by episode, never by key action), the best epoch's weights kept.
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -39,8 +40,17 @@ class BCConfig:
     val_fraction: float = 0.15
     seed: int = 0
     threads: int = 1
+    # Wall-clock budget [min]: training stops after the first epoch that ends past it (None: no
+    # budget). Not in the resume key's spirit of "same inputs, same model": a budgeted run depends
+    # on the machine's speed, which is why the record keeps every epoch's elapsed time.
+    max_minutes: float | None = None
+    device: str = "cpu"  # where the policy trains ("cuda" where a GPU exists); checkpoints are CPU tensors
 
     def __post_init__(self) -> None:
+        if self.max_minutes is not None and not self.max_minutes > 0:
+            raise ErilError(f"max_minutes must be a positive number of minutes, got {self.max_minutes}")
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ErilError(f"device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
         if self.max_epochs < 1:
             raise ErilError(f"max_epochs must be at least 1 (an untrained policy is no baseline): {self.max_epochs}")
         if not 0.0 < self.val_fraction < 1.0:
@@ -53,6 +63,17 @@ class BCConfig:
             raise ErilError(f"min_lr_fraction must be in [0, 1], got {self.min_lr_fraction}")
         if self.batch_size < 1 or self.patience < 1:
             raise ErilError(f"batch_size and patience must be at least 1, got {self.batch_size}, {self.patience}")
+
+
+def resume_settings(config: BCConfig) -> dict:
+    """The settings a finished checkpoint must have been trained with to be kept on resume: every
+    field but the device (the same model wherever it trains); a time budget only when one is set
+    (checkpoints from before the option resume)."""
+    settings = asdict(config)
+    del settings["device"]
+    if settings["max_minutes"] is None:
+        del settings["max_minutes"]
+    return settings
 
 
 def lr_factor(config: BCConfig, epoch: int) -> float:
@@ -113,18 +134,24 @@ def train_policy(rows: pd.DataFrame, policy_config: PolicyConfig, config: BCConf
             f"the dataset's task state has {train['task_state'].shape[1]} entries, the policy config names "
             f"{policy_config.task_state_dim}: the dataset was collected by another version of the task"
         )
-    policy = make_policy(policy_config)
+    device = torch.device(config.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ErilError(f"--device {config.device}: this machine has no CUDA GPU that torch can use; use --device cpu")
+    train = {name: value.to(device) for name, value in train.items()}
+    val = {name: value.to(device) for name, value in val.items()}
+    policy = make_policy(policy_config).to(device)
     policy.fit_normalization(train)
     policy.fit_demo_length(torch.cat([train["variation"], val["variation"]]), torch.cat([train["k"], val["k"]]))
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda epoch: lr_factor(config, epoch))
     generator = torch.Generator().manual_seed(config.seed)
     n = train["action"].shape[0]
-    history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
+    history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "elapsed_s": []}
     stopper = EarlyStopping(policy, config.patience)
+    start_time = time.perf_counter()
     for epoch in range(config.max_epochs):
         policy.train()
-        order = torch.randperm(n, generator=generator)
+        order = torch.randperm(n, generator=generator).to(device)
         total = 0.0
         for start in range(0, n, config.batch_size):
             batch = index_batch(train, order[start : start + config.batch_size])
@@ -138,10 +165,14 @@ def train_policy(rows: pd.DataFrame, policy_config: PolicyConfig, config: BCConf
         val_loss, _ = evaluate_loss(policy, val)
         history["train_loss"].append(total / n)
         history["val_loss"].append(val_loss)
+        history["elapsed_s"].append(time.perf_counter() - start_time)
         if stopper.step(val_loss, epoch):
+            break
+        if config.max_minutes is not None and history["elapsed_s"][-1] > 60.0 * config.max_minutes:
             break
     stopper.restore()
     _, val_parts = evaluate_loss(policy, val)
+    policy.cpu()
     record = {
         "config": asdict(config),
         "history": history,

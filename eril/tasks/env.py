@@ -17,6 +17,7 @@ Observation (a dict):
 - ``gripper_open``: 1 if the fingers are more than 95 % open
 - ``task_state``: the task's low-dimensional object state
 - ``<camera>_rgb`` (H, W, 3) uint8 and ``<camera>_depth`` (H, W) float32 [m], for the cameras asked for
+- ``point_cloud`` (N, 6) float32: xyz [m] + RGB [0, 1] of RLBench's four cameras, if asked for
 """
 
 from __future__ import annotations
@@ -31,11 +32,11 @@ from eril.errors import ErilError, failure_reason
 from eril.sim.cameras import IMAGE_SIZE, CameraRig
 from eril.sim.executor import PandaSim, SimConfig
 from eril.sim.key_action import ACTION_DIM, KeyAction
+from eril.sim.point_cloud import CLOUD_CAMERAS, fuse_point_cloud
 from eril.sim.scene import CAMERA_NAMES, WORKSPACE_MAX, WORKSPACE_MIN
 from eril.tasks.registry import TASK_NAMES, make_task
 
 MAX_KEY_ACTIONS = 25  # RLBench / PerAct / RVT-2 evaluation protocol
-
 
 
 class EnvUsageError(ErilError, ValueError):
@@ -56,6 +57,7 @@ class TaskEnv(gym.Env):
         task: str,
         cameras: tuple[str, ...] = (),
         image_size: int = IMAGE_SIZE,
+        point_cloud: int = 0,
         sim_config: SimConfig | None = None,
         max_key_actions: int = MAX_KEY_ACTIONS,
         render_mode: str | None = None,
@@ -69,6 +71,9 @@ class TaskEnv(gym.Env):
         self.sim = PandaSim(self.scene, config=sim_config)
         self.cameras = tuple(cameras)
         self.image_size = image_size
+        if isinstance(point_cloud, bool) or not isinstance(point_cloud, int) or point_cloud < 0:
+            raise EnvUsageError(f"point_cloud must be a number of points (0: none), got {point_cloud!r}")
+        self.point_cloud = point_cloud
         self.max_key_actions = max_key_actions
         self.render_mode = render_mode
         self.render_camera = render_camera
@@ -89,6 +94,8 @@ class TaskEnv(gym.Env):
         for cam in self.cameras:
             spaces[f"{cam}_rgb"] = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
             spaces[f"{cam}_depth"] = gym.spaces.Box(0.0, np.inf, (image_size, image_size), np.float32)
+        if point_cloud:
+            spaces["point_cloud"] = gym.spaces.Box(-np.inf, np.inf, (point_cloud, 6), np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
         low = np.concatenate([WORKSPACE_MIN, -np.ones(4), [0.0, 0.0]])
         high = np.concatenate([WORKSPACE_MAX, np.ones(4), [1.0, 1.0]])
@@ -192,10 +199,14 @@ class TaskEnv(gym.Env):
             "gripper_open": np.array([float(state.gripper_open)]),
             "task_state": self.task.low_dim_state(self.sim).astype(np.float64),
         }
+        frames = {}
+        for cam in dict.fromkeys([*self.cameras, *(CLOUD_CAMERAS if self.point_cloud else ())]):
+            frames[cam] = self._camera_rig().render(self.sim.data, cam)
         for cam in self.cameras:
-            frame = self._camera_rig().render(self.sim.data, cam)
-            obs[f"{cam}_rgb"] = frame.rgb
-            obs[f"{cam}_depth"] = np.nan_to_num(frame.depth, posinf=0.0).astype(np.float32)
+            obs[f"{cam}_rgb"] = frames[cam].rgb
+            obs[f"{cam}_depth"] = np.nan_to_num(frames[cam].depth, posinf=0.0).astype(np.float32)
+        if self.point_cloud:
+            obs["point_cloud"] = fuse_point_cloud([frames[c] for c in CLOUD_CAMERAS], self.point_cloud)
         return obs
 
 

@@ -9,7 +9,7 @@ from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
 from eril.policy import DEFAULT_POLICY, registered_policies
 from eril.policy.checkpoint import PolicyCheckpointError, load_policy, save_policy
-from eril.policy.data import policy_batch
+from eril.policy.data import attach_clouds, policy_batch
 from eril.policy.factory import UnknownPolicyError, make_config, make_policy, policy_names
 from eril.policy.object_frame.modeling_object_frame import matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from eril.policy.train import BCConfig, policy_config_for, train_policy
@@ -43,9 +43,15 @@ def test_registry_finds_every_policy_folder_and_the_default_comes_first():
 
 
 @pytest.mark.parametrize("name", registered_policies())
-def test_factory_round_trips_every_registered_policy(name, rows, task_info, tmp_path):
+def test_factory_round_trips_every_registered_policy(name, rows, task_info, cloud_dataset, tmp_path):
     config = BCConfig(policy=name, max_epochs=2, patience=2)
     policy_config = policy_config_for(TASK, task_info, config)
+    if policy_config.point_cloud_points:  # a visual policy: the dataset with camera clouds
+        config = BCConfig(policy=name, max_epochs=2, patience=2, policy_settings={"point_cloud_points": 1024})
+        task_info = read_info(cloud_dataset)["tasks"][TASK]
+        policy_config = policy_config_for(TASK, task_info, config)
+        frame = load_key_actions(cloud_dataset)
+        rows = attach_clouds(frame[frame["task"] == TASK], cloud_dataset, policy_config)
     assert policy_config.type == name and policy_config.task == TASK
     policy, _ = train_policy(rows, policy_config, config)
     save_policy(policy, tmp_path / name)

@@ -1,0 +1,61 @@
+"""Configuration of :class:`~eril.policy.rvt.modeling_rvt.RVTPolicy`.
+
+The default sizes are what trains on 2 CPU cores (see the modeling module's docstring for the
+measurements behind them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from eril.policy.base import PolicyConfig, PolicyConfigError
+from eril.sim.scene import WORKSPACE_MAX, WORKSPACE_MIN
+
+
+@dataclass
+class RVTConfig(PolicyConfig):
+    type: ClassVar[str] = "rvt"
+
+    # Pixels and the robot's own state only: no object state (that is what makes it visual).
+    inputs: list[str] = field(default_factory=lambda: ["robot_state", "variation", "k"])
+    point_cloud_points: int = 4096
+    descriptions: list[str] = field(default_factory=list)  # one instruction per variation
+    scene_low: list[float] = field(default_factory=lambda: [float(v) for v in WORKSPACE_MIN])  # m
+    scene_high: list[float] = field(default_factory=lambda: [float(v) for v in WORKSPACE_MAX])  # m
+    image_size: int = 32  # px of each virtual view (top, front, right), in both stages
+    channels: int = 16  # of the first convolution; doubled at the downsampling
+    width: int = 64  # transformer width over the 3 x (image_size / 4)^2 tokens of a stage
+    # RVT-2's coarse-to-fine: stage 2 re-renders the cloud zoomed by this factor around stage 1's
+    # point (in training around the target, moved by up to stage2_noise_m: teacher forcing).
+    zoom: float = 4.0
+    stage2_noise_m: float = 0.05
+    within_view_layers: int = 1
+    cross_view_layers: int = 1
+    heads: int = 4
+    vocabulary: int = 256  # hashed bag of words of the instruction
+    rotation_bins: int = 72  # per Euler angle: 5 deg, as RVT
+    heatmap_sigma_px: float = 1.5
+    # Decoding: softmax over a (2w + 1)^3 window of voxels around the heatmaps' joint argmax, and a
+    # circular expectation over +-w rotation bins around the argmax bin (differentiable in both).
+    decode_window: int = 2
+    decode_temperature: float = 1.0
+    rotation_window: int = 2
+    # SE(3) augmentation of cloud and target together (RVT-2: +-12.5 cm, yaw +-45 deg).
+    augment_translation_m: float = 0.125
+    augment_yaw_deg: float = 45.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if "task_state" in self.inputs:
+            raise PolicyConfigError("the rvt policy is visual: it does not read task_state")
+        if self.image_size % 4 or self.image_size < 8:
+            raise PolicyConfigError(f"image_size must be a multiple of 4 and at least 8, got {self.image_size}")
+        if self.zoom < 1.0:
+            raise PolicyConfigError(f"zoom must be at least 1, got {self.zoom}")
+        if self.point_cloud_points < 1:
+            raise PolicyConfigError("the rvt policy reads a point cloud: point_cloud_points must be at least 1")
+        if self.width % self.heads:
+            raise PolicyConfigError(f"width {self.width} must be divisible by heads {self.heads}")
+        if len(self.scene_low) != 3 or len(self.scene_high) != 3:
+            raise PolicyConfigError("scene_low and scene_high are 3 numbers each (m)")

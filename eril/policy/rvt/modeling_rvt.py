@@ -1,0 +1,331 @@
+"""``RVTPolicy``: a compact RVT-style visual keyframe policy that trains on a CPU.
+
+What it sees: the fused cloud of RLBench's four cameras (:mod:`eril.sim.point_cloud`), the
+TCP position and the key-action index (RVT's proprioception), and the instruction of the
+variation as a hashed bag of words (no pretrained language model can be downloaded here; words
+shared between instructions share embeddings). No object state.
+
+How (RVT / RVT-2, scaled to 2 cores):
+
+1. the cloud is mapped into the cube [-1, 1]^3 of the scene bounds and, in training, moved
+   together with the target by a random SE(3) perturbation (yaw about z and a translation);
+2. it is rendered into three virtual orthographic views (top, front, right;
+   :mod:`eril.policy.rvt.render`) with RVT's 10 channels;
+3. each view goes through a shared convolutional encoder down to (S/8)^2 tokens; the tokens
+   are mixed by transformer layers first within each view, then across all views (RVT's
+   within-view then cross-view attention), with the instruction, proprioception and learned
+   position embeddings added; a convolutional decoder with skip connections upsamples them back
+   to one translation heatmap per view (RVT-2's learned upsampling, convolutional here);
+4. rotation (3 x 72 Euler bins, scipy "xyz", 5 deg), gripper and collision logits come from
+   each view's features pooled under its own heatmap (the features where the action is) and
+   max-pooled over the view.
+
+Losses are RVT's: cross-entropy of each view's heatmap against a Gaussian target (sigma 1.5
+px; its entropy is a floor of the loss), cross-entropy of each rotation axis's bins, and binary
+cross-entropy of the two flags.
+
+Decoding is differentiable, for the energy regulariser: the 3-D point is the joint argmax of
+the three heatmaps over the voxel grid refined by a softmax over the voxels around it, the
+rotation a circular expectation over the bins around each axis's argmax bin, and the flags
+probabilities. Rollouts execute the same decoding (the argmax picks the voxel, the window
+gives sub-voxel precision); :meth:`RVTPolicy.decode_hard` gives RVT's pure argmax for the
+comparison test.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.spatial.transform import Rotation
+from torch import nn
+
+from eril.policy.base import KeyframePolicy, PolicyOutput
+from eril.policy.rvt.configuration_rvt import RVTConfig
+from eril.policy.rvt.render import (
+    decode_position,
+    render_views,
+    target_heatmaps,
+    view_log_probs,
+)
+
+
+def instruction_words(text: str, vocabulary: int) -> list[int]:
+    """Hashed word ids of an instruction (sha256, stable across processes and machines)."""
+    words = re.findall(r"[a-z0-9]+", text.lower())
+    return [int.from_bytes(hashlib.sha256(w.encode()).digest()[:4], "little") % vocabulary for w in words]
+
+
+def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product of xyzw quaternions (..., 4)."""
+    ax, ay, az, aw = a.unbind(-1)
+    bx, by, bz, bw = b.unbind(-1)
+    return torch.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        dim=-1,
+    )
+
+
+def _axis_quat(angle: torch.Tensor, axis: int) -> torch.Tensor:
+    zero = torch.zeros_like(angle)
+    parts = [zero, zero, zero]
+    parts[axis] = torch.sin(angle / 2)
+    return torch.stack([*parts, torch.cos(angle / 2)], dim=-1)
+
+
+def euler_xyz_to_quat(angles: torch.Tensor) -> torch.Tensor:
+    """(..., 3) extrinsic x-y-z Euler angles [rad] (scipy "xyz") -> xyzw quaternion, w >= 0."""
+    qx, qy, qz = (_axis_quat(angles[..., i], i) for i in range(3))
+    q = quat_multiply(qz, quat_multiply(qy, qx))
+    return torch.where(q[..., 3:4] < 0, -q, q)
+
+
+class _Block(nn.Module):
+    """3x3 convolution, group norm, GELU."""
+
+    def __init__(self, c_in: int, c_out: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.Conv2d(c_in, c_out, 3, padding=1), nn.GroupNorm(4, c_out), nn.GELU())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class _Stage(nn.Module):
+    """One RVT stage: three rendered views -> one heatmap per view.
+
+    A shared convolutional encoder takes each view from S to (S/4)^2 tokens; transformer layers
+    mix the tokens within each view, then across the three views; a decoder with skip
+    connections upsamples them back to S.
+    """
+
+    def __init__(self, config: RVTConfig):
+        super().__init__()
+        c, w, s = config.channels, config.width, config.image_size
+        self.size = s
+        self.tokens_per_view = (s // 4) ** 2
+        self.enc0 = _Block(10, c)
+        self.enc1 = _Block(c, 2 * c)
+        self.to_tokens = nn.Conv2d(2 * c, w, 2, stride=2)
+        self.position_embedding = nn.Parameter(torch.zeros(3 * self.tokens_per_view, w))
+        nn.init.normal_(self.position_embedding, std=0.02)
+
+        def layer() -> nn.TransformerEncoderLayer:
+            return nn.TransformerEncoderLayer(w, config.heads, 4 * w, dropout=0.0, batch_first=True, norm_first=True)
+
+        self.within = nn.ModuleList(layer() for _ in range(config.within_view_layers))
+        self.across = nn.ModuleList(layer() for _ in range(config.cross_view_layers))
+        self.up = nn.ConvTranspose2d(w, 2 * c, 2, stride=2)
+        self.dec1 = _Block(4 * c, c)
+        self.dec0 = _Block(2 * c, c)
+        self.heatmap = nn.Conv2d(c, 1, 1)
+
+    def forward(self, views: torch.Tensor, context: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """(B, 3, 10, S, S) views, (B, W) context -> heatmap logits (B, 3, S, S), decoder
+        features (3B, C, S, S), tokens (B, 3, T, W)."""
+        b, s, t = views.shape[0], self.size, self.tokens_per_view
+        x0 = self.enc0(views.reshape(b * 3, 10, s, s))
+        x1 = self.enc1(F.max_pool2d(x0, 2))
+        tokens = self.to_tokens(x1).flatten(2).transpose(1, 2).reshape(b, 3 * t, -1)
+        tokens = (tokens + self.position_embedding + context[:, None, :]).reshape(b * 3, t, -1)
+        for layer in self.within:
+            tokens = layer(tokens)
+        tokens = tokens.reshape(b, 3 * t, -1)
+        for layer in self.across:
+            tokens = layer(tokens)
+        side = s // 4
+        grid = tokens.reshape(b * 3, t, -1).transpose(1, 2).reshape(b * 3, -1, side, side)
+        y1 = self.dec1(torch.cat([self.up(grid), x1], dim=1))
+        y0 = self.dec0(torch.cat([F.interpolate(y1, scale_factor=2.0), x0], dim=1))
+        return self.heatmap(y0).reshape(b, 3, s, s), y0, tokens.reshape(b, 3, t, -1)
+
+
+class RVTPolicy(KeyframePolicy):
+    config_class = RVTConfig
+
+    def __init__(self, config: RVTConfig):
+        super().__init__(config)
+        c, w = config.channels, config.width
+        low, high = torch.tensor(config.scene_low), torch.tensor(config.scene_high)
+        self.register_buffer("scene_centre", (low + high) / 2)
+        self.register_buffer("scene_half", ((high - low) / 2).max().reshape(1))  # m per cube unit
+        words = torch.zeros(max(config.num_variations, 1), config.vocabulary)
+        for v, text in enumerate(config.descriptions[: config.num_variations]):
+            for word in instruction_words(text, config.vocabulary):
+                words[v, word] = 1.0
+        self.register_buffer("instruction_bag", words)
+        self.instruction = nn.Linear(config.vocabulary, w)
+        self.proprio1 = nn.Linear(3 + config.max_key_actions, w)
+        self.proprio2 = nn.Linear(3 + config.max_key_actions, w)
+        self.stage1 = _Stage(config)
+        self.stage2 = _Stage(config)
+        pooled = 3 * (c + w)  # per view: heatmap-pooled decoder features + max-pooled tokens
+        self.action_head = nn.Sequential(
+            nn.Linear(pooled, 2 * w), nn.GELU(), nn.Linear(2 * w, 3 * config.rotation_bins + 2)
+        )
+
+    # ------------------------------------------------------------------ geometry
+    def to_cube(self, xyz: torch.Tensor) -> torch.Tensor:
+        return (xyz - self.scene_centre) / self.scene_half
+
+    def from_cube(self, cube: torch.Tensor) -> torch.Tensor:
+        return cube * self.scene_half + self.scene_centre
+
+    def _augmentation(self, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Random yaw [rad] and translation [cube units] per sample (identity outside training).
+
+        Drawn on the CPU generator, then moved: the same seed augments alike on every device."""
+        config, dev = self.config, self.scene_centre.device
+        if not self.training or (config.augment_yaw_deg <= 0 and config.augment_translation_m <= 0):
+            return torch.zeros(batch_size, device=dev), torch.zeros(batch_size, 3, device=dev)
+        yaw = (torch.rand(batch_size) * 2 - 1) * math.radians(config.augment_yaw_deg)
+        shift = (torch.rand(batch_size, 3) * 2 - 1) * (config.augment_translation_m / float(self.scene_half))
+        return yaw.to(dev), shift.to(dev)
+
+    @staticmethod
+    def _rotate_z(xyz: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+        cos, sin = torch.cos(yaw), torch.sin(yaw)
+        while cos.dim() < xyz.dim() - 1:
+            cos, sin = cos[:, None], sin[:, None]
+        x, y, z = xyz.unbind(-1)
+        return torch.stack([cos * x - sin * y, sin * x + cos * y, z], dim=-1)
+
+    # ------------------------------------------------------------------ network
+    def forward(self, batch: dict[str, torch.Tensor]) -> PolicyOutput:
+        config = self.config
+        cloud = batch["point_cloud"].float()
+        b, s, zoom = cloud.shape[0], config.image_size, config.zoom
+        yaw, shift = self._augmentation(b)
+        xyz = self._rotate_z(self.to_cube(cloud[..., :3]), yaw) + shift[:, None, :]
+        rgb = cloud[..., 3:6]
+        tcp = self._rotate_z(self.to_cube(batch["robot_state"][:, 14:17].float()), yaw) + shift
+        k = F.one_hot(batch["k"].long().clamp(0, config.max_key_actions - 1), config.max_key_actions).float()
+        variation = batch["variation"].long().clamp(0, self.instruction_bag.shape[0] - 1)
+        instruction = self.instruction(self.instruction_bag[variation])
+
+        # Stage 1: the whole scene.
+        context1 = instruction + self.proprio1(torch.cat([tcp, k], dim=-1))
+        logits1, _, _ = self.stage1(render_views(torch.cat([xyz, rgb], dim=-1), s), context1)
+        log_probs1 = view_log_probs(logits1)
+        coarse, _ = decode_position(log_probs1, config.decode_window, config.decode_temperature)
+        # Stage 2: zoomed around stage 1's point; in training around the target + noise (RVT-2).
+        if self.training and "action" in batch:
+            centre = self._augmented_target(batch["action"], yaw, shift)
+            noise = (torch.rand(b, 3) * 2 - 1).to(xyz.device) * (config.stage2_noise_m / float(self.scene_half))
+            centre = (centre + noise).detach()
+        else:
+            centre = coarse
+        xyz2 = (xyz - centre[:, None, :]) * zoom
+        context2 = instruction + self.proprio2(torch.cat([(tcp - centre) * zoom, k], dim=-1))
+        logits2, y0, tokens = self.stage2(render_views(torch.cat([xyz2, rgb], dim=-1), s), context2)
+        log_probs2 = view_log_probs(logits2)
+        fine, _ = decode_position(log_probs2, config.decode_window, config.decode_temperature)
+
+        # Rotation and flags from stage 2: features under each view's heatmap, and max-pooled tokens.
+        probs = log_probs2.exp().reshape(b * 3, 1, s * s)
+        at_action = (probs * y0.flatten(2)).sum(-1).reshape(b, -1)
+        features = torch.cat([at_action, tokens.amax(dim=2).reshape(b, -1)], dim=-1)
+        head = self.action_head(features)
+        nbins = config.rotation_bins
+        rotation_logits = head[:, : 3 * nbins].reshape(b, 3, nbins)
+
+        # Back from the augmented cube to the world: undo the shift, then the yaw.
+        position = self.from_cube(self._rotate_z(centre + fine / zoom - shift, -yaw))
+        quaternion = euler_xyz_to_quat(self._circular_angles(rotation_logits))
+        quaternion = quat_multiply(self._yaw_quat(-yaw), quaternion)
+        return PolicyOutput(
+            position=position,
+            quaternion=quaternion,
+            gripper_logit=head[:, 3 * nbins],
+            collision_logit=head[:, 3 * nbins + 1],
+            features=features,
+            extras={
+                "log_probs1": log_probs1,
+                "log_probs2": log_probs2,
+                "centre": centre,
+                "rotation_logits": rotation_logits,
+                "yaw": yaw,
+                "shift": shift,
+            },
+        )
+
+    def _augmented_target(self, action: torch.Tensor, yaw: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+        """The expert's target position in the (augmented) stage-1 cube."""
+        return self._rotate_z(self.to_cube(action[:, :3].float()), yaw) + shift
+
+    @staticmethod
+    def _yaw_quat(yaw: torch.Tensor) -> torch.Tensor:
+        return torch.stack([torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2), torch.cos(yaw / 2)], -1)
+
+    def _bin_centres(self) -> torch.Tensor:
+        n = self.config.rotation_bins
+        return (torch.arange(n, device=self.scene_centre.device) + 0.5) * (2 * math.pi / n) - math.pi
+
+    def _circular_angles(self, rotation_logits: torch.Tensor) -> torch.Tensor:
+        """(B, 3, bins) -> (B, 3) angles [rad]: circular expectation over the bins within
+        ``rotation_window`` of each axis's argmax bin (bins 0 and 71 are neighbours)."""
+        n, w = self.config.rotation_bins, self.config.rotation_window
+        best = rotation_logits.argmax(-1)  # (B, 3)
+        index = (best[..., None] + torch.arange(-w, w + 1, device=best.device)) % n  # (B, 3, 2w + 1)
+        weights = torch.softmax(rotation_logits.gather(-1, index), dim=-1)
+        phi = self._bin_centres()[index]
+        return torch.atan2((weights * torch.sin(phi)).sum(-1), (weights * torch.cos(phi)).sum(-1))
+
+    def decode_hard(self, output: PolicyOutput) -> tuple[torch.Tensor, torch.Tensor]:
+        """RVT's non-differentiable decoding of an output: stage 2's argmax voxel centre [m] and
+        the argmax bins' Euler angles as a quaternion."""
+        extras = output.extras
+        _, voxel = decode_position(extras["log_probs2"], 0, 1.0)
+        cube = extras["centre"] + voxel / self.config.zoom
+        position = self.from_cube(self._rotate_z(cube - extras["shift"], -extras["yaw"]))
+        angles = self._bin_centres()[extras["rotation_logits"].argmax(-1)]
+        quaternion = quat_multiply(self._yaw_quat(-extras["yaw"]), euler_xyz_to_quat(angles))
+        return position, quaternion
+
+    # ------------------------------------------------------------------ loss
+    def imitation_loss(self, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
+        config = self.config
+        extras = output.extras
+        target = batch["action"].float()
+        yaw, shift = extras["yaw"], extras["shift"]
+        cube_target = self._augmented_target(target, yaw, shift)
+        translation = 0.0
+        for cube, log_probs in (
+            (cube_target, extras["log_probs1"]),
+            ((cube_target - extras["centre"]) * config.zoom, extras["log_probs2"]),
+        ):
+            heat = target_heatmaps(cube, config.image_size, config.heatmap_sigma_px)
+            translation = translation - (heat * log_probs).sum(dim=(-2, -1)).mean()
+        # Rotation bins of the target in the augmented frame.
+        quat = quat_multiply(self._yaw_quat(yaw), target[:, 3:7] / target[:, 3:7].norm(dim=-1, keepdim=True))
+        angles = Rotation.from_quat(quat.detach().cpu().numpy().astype(np.float64)).as_euler("xyz")
+        n = config.rotation_bins
+        bins = np.floor((angles + math.pi) / (2 * math.pi) * n).astype(np.int64) % n
+        bins = torch.as_tensor(bins, device=target.device)
+        rotation = F.cross_entropy(extras["rotation_logits"].reshape(-1, n), bins.reshape(-1)) * 3
+        gripper = F.binary_cross_entropy_with_logits(output.gripper_logit, target[:, 7])
+        collision = F.binary_cross_entropy_with_logits(output.collision_logit, target[:, 8])
+        loss = translation + rotation + gripper + collision
+        with torch.no_grad():
+            error = (output.position - target[:, :3]).norm(dim=-1).mean()
+            target_q = target[:, 3:7] / target[:, 3:7].norm(dim=-1, keepdim=True)
+            dot = (output.quaternion * target_q).sum(-1).abs().clamp(max=1.0)
+            rotation_error = torch.rad2deg(2 * torch.acos(dot)).mean()
+        parts = {
+            "translation": translation.item(),
+            "rotation": rotation.item(),
+            "gripper": gripper.item(),
+            "collision": collision.item(),
+            "position_error_m": error.item(),
+            "rotation_error_deg": rotation_error.item(),
+        }
+        return loss, parts

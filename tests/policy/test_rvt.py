@@ -1,0 +1,136 @@
+"""The RVT-style visual policy: renderer geometry, differentiable decoding, energy gradients."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from eril.data.dataset import load_key_actions
+from eril.data.schema import read_info
+from eril.finetune.energy import energy_loss
+from eril.finetune.finetune import FinetuneConfig, finetune_policy
+from eril.policy.data import attach_clouds, expert_rows, policy_batch
+from eril.policy.rvt.modeling_rvt import euler_xyz_to_quat, instruction_words
+from eril.policy.rvt.render import decode_position, render_views, target_heatmaps, view_coordinates
+from eril.policy.train import BCConfig, policy_config_for, train_policy
+from eril.predictor.train import PredictorConfig, task_rows, train_predictor
+
+TASK = "push_buttons"
+SETTINGS = {"point_cloud_points": 1024}
+
+
+def test_renderer_puts_a_point_where_the_camera_formulas_say():
+    size = 32
+    # Two points above each other (same x, y): the top view shows the higher one only.
+    high = [0.3, -0.5, 0.2, 1.0, 0.0, 0.0]
+    low = [0.3, -0.5, -0.6, 0.0, 0.0, 1.0]
+    views = render_views(torch.tensor([[high, low]]), size)[0]  # (3, 10, S, S)
+
+    def pixel(u, v):  # RVT-2's formulas, e.g. top: u = S/2 (x + 1), v = S/2 (1 - y)
+        return int(size / 2 * (v + 1)), int(size / 2 * (u + 1))
+
+    x, y, z = high[:3]
+    row, col = pixel(x, -y)  # top: u = x, v = -y
+    assert views[0, 3:6, row, col].tolist() == [1.0, 0.0, 0.0]  # red: the higher point is nearer
+    assert views[0, 6, row, col] == pytest.approx((1 - z) - 1)  # depth channel: depth - 1
+    assert int((views[0, 6] > -1).sum()) == 1  # one occupied pixel in the top view
+    row_hi, col_hi = pixel(y, -z)  # front: u = y, v = -z
+    row_lo, col_lo = pixel(y, -low[2])
+    assert views[1, 3:6, row_hi, col_hi].tolist() == [1.0, 0.0, 0.0]
+    assert views[1, 3:6, row_lo, col_lo].tolist() == [0.0, 0.0, 1.0]
+    row, col = pixel(-x, -z)  # right: u = -x, v = -z
+    assert views[2, 0:3, row, col].tolist() == pytest.approx(high[:3])  # xyz channels hold the point
+    # Points outside the cube are not drawn.
+    assert (render_views(torch.tensor([[[1.5, 0.0, 0.0, 1.0, 1.0, 1.0]]]), size)[0, :, 6] == -1).all()
+
+
+def test_decoder_inverts_the_projection_and_is_differentiable():
+    size = 32
+    position = torch.tensor([[0.1, -0.3, 0.2], [-0.77, 0.5, -0.9], [0.95, 0.9, 0.0]])
+    logits = torch.log(target_heatmaps(position, size, 1.5).clamp_min(1e-30)).requires_grad_(True)
+    soft, hard = decode_position(torch.log_softmax(logits.flatten(2), -1).reshape(logits.shape), 2, 1.0)
+    voxel = 2.0 / size
+    assert torch.allclose(soft, position, atol=0.25 * voxel)
+    assert (hard - position).abs().max() <= 0.5 * voxel + 1e-6  # the argmax voxel's centre
+    soft.sum().backward()
+    assert logits.grad is not None and logits.grad.abs().sum() > 0
+    # Each world axis is seen by two views: u, v of the views name x, y, z twice.
+    u, v, _ = view_coordinates(position)
+    assert torch.allclose(u[:, 0], position[:, 0]) and torch.allclose(v[:, 1], -position[:, 2])
+
+
+def test_euler_angles_to_quaternion_follow_scipy():
+    angles = np.random.default_rng(0).uniform(-np.pi, np.pi, (50, 3))
+    expected = Rotation.from_euler("xyz", angles).as_quat()
+    expected *= np.sign(expected[:, 3:4])
+    assert np.allclose(euler_xyz_to_quat(torch.tensor(angles)).numpy(), expected, atol=1e-9)
+
+
+def test_instructions_hash_to_stable_words():
+    assert instruction_words("Push the red button", 256) == instruction_words("push the  RED button", 256)
+    assert len(set(instruction_words("push the red button", 4096))) == 4
+
+
+@pytest.fixture(scope="module")
+def trained(cloud_dataset):
+    frame = load_key_actions(cloud_dataset)
+    info = read_info(cloud_dataset)["tasks"][TASK]
+    config = BCConfig(policy="rvt", policy_settings=SETTINGS, max_epochs=30, patience=30, batch_size=16)
+    policy_config = policy_config_for(TASK, info, config)
+    rows = attach_clouds(frame[frame["task"] == TASK], cloud_dataset, policy_config)
+    policy, record = train_policy(rows, policy_config, config)
+    return frame, rows, policy, record
+
+
+def test_rvt_learns_from_the_camera_cloud(trained):
+    _, _, policy, record = trained
+    history = record["history"]
+    assert history["train_loss"][-1] < 0.8 * history["train_loss"][0]
+    assert policy.point_cloud_points == 1024 and "task_state" not in policy.config.inputs
+
+
+def test_hard_and_soft_decoding_agree_within_one_voxel(trained):
+    _, rows, policy, _ = trained
+    policy.eval()
+    batch = policy_batch(expert_rows(rows), policy.config)
+    with torch.no_grad():
+        out = policy(batch)
+        hard_position, hard_quaternion = policy.decode_hard(out)
+    voxel_m = 2.0 / policy.config.image_size * float(policy.scene_half) / policy.config.zoom
+    assert (out.position - hard_position).abs().max() <= voxel_m + 1e-6
+    angle = 2 * torch.acos((out.quaternion * hard_quaternion).sum(-1).abs().clamp(max=1.0))
+    assert torch.rad2deg(angle).max() <= 5.0 * np.sqrt(3) + 1e-3  # within one 5 deg bin per axis
+
+
+def test_energy_gradient_reaches_the_pixels_network(trained):
+    frame, rows, policy, _ = trained
+    predictor = train_predictor(
+        task_rows(frame, TASK), PredictorConfig(max_epochs=200, patience=200, filtered=False), [TASK]
+    ).model
+    predictor.freeze()
+    batch = policy_batch(expert_rows(rows), policy.config)
+    policy.eval()
+    policy.zero_grad()
+    loss = energy_loss(predictor, policy(batch), batch)
+    loss.backward()
+    # The first convolution reads the rendered pixels: the energy gradient gets there, in both stages.
+    for stage in (policy.stage1, policy.stage2):
+        assert stage.enc0.net[0].weight.grad.abs().sum() > 0
+    # One small step along it lowers the predicted work of the decoded actions.
+    with torch.no_grad():
+        for p in policy.parameters():
+            if p.grad is not None:
+                p -= 1e-3 * p.grad / (p.grad.norm() + 1e-12)
+        assert float(energy_loss(predictor, policy(batch), batch)) < float(loss)
+
+
+def test_lambda_zero_is_plain_imitation_for_the_visual_policy(trained):
+    frame, rows, policy, _ = trained
+    predictor = train_predictor(
+        task_rows(frame, TASK), PredictorConfig(max_epochs=20, patience=20, filtered=False), [TASK]
+    ).model
+    config = FinetuneConfig(lam=0.0, max_epochs=2, patience=2)
+    with_predictor, _ = finetune_policy(policy, predictor, rows, config)
+    without, _ = finetune_policy(policy, None, rows, config)
+    for a, b in zip(with_predictor.state_dict().values(), without.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
