@@ -85,6 +85,7 @@ from eril.layout import RunLayout
 from eril.parallel import die_with_parent
 from eril.policy.checkpoint import load_policy
 from eril.policy.data import attach_clouds, policy_batch
+from eril.policy.factory import make_config
 from eril.policy.run import train_task_policy
 from eril.policy.train import BCConfig
 from eril.predictor.run import train_task_predictor
@@ -308,6 +309,9 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
     )
     if _has_field(CollectConfig, "counterfactuals"):
         collect_config = replace(collect_config, counterfactuals=config.counterfactuals)
+    points = make_config(config.bc_config(0).policy, **config.bc.policy_settings).point_cloud_points
+    if points:  # a visual policy: its camera clouds are collected with the demos
+        collect_config = replace(collect_config, point_cloud=points)
     collect(collect_config, command=f"eril reproduce --out {run.root}")
     timings["collect_s"] = time.perf_counter() - t0
 

@@ -48,6 +48,9 @@ class PolicyConfig:
     """
 
     type: ClassVar[str] = ""
+    # Behaviour-cloning settings (eril.policy.train.BCConfig fields) this policy trains with where
+    # the user leaves BCConfig's default: e.g. a time budget for a policy that is slow to train.
+    bc_defaults: ClassVar[dict] = {}
 
     task: str = ""
     num_variations: int = 1

@@ -13,7 +13,7 @@ from eril.data.schema import read_info
 from eril.errors import ErilError
 from eril.policy.checkpoint import save_policy
 from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows
-from eril.policy.train import BCConfig, policy_config_for, resume_settings, train_policy
+from eril.policy.train import BCConfig, policy_config_for, resume_settings, train_policy, with_policy_defaults
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
 from eril.resume import check_or_retrain, frame_fingerprint
@@ -52,6 +52,7 @@ def train_task_policy(
     here, so the default is 1; the option stays for policies where it does."""
     if restarts < 1:
         raise ErilError(f"restarts must be at least 1, got {restarts}")
+    config = with_policy_defaults(config)
     rows = expert_rows(frame[frame["task"] == task])
     columns = ["episode", "k", "variation", "observation.state", "observation.task_state", "action"]
     policy_config = policy_config_for(task, task_info, config)

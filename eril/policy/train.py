@@ -10,11 +10,12 @@ by episode, never by key action), the best epoch's weights kept.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import pandas as pd
 import torch
+from tqdm import tqdm
 
 from eril.early_stopping import EarlyStopping
 from eril.errors import ErilError
@@ -63,6 +64,19 @@ class BCConfig:
             raise ErilError(f"min_lr_fraction must be in [0, 1], got {self.min_lr_fraction}")
         if self.batch_size < 1 or self.patience < 1:
             raise ErilError(f"batch_size and patience must be at least 1, got {self.batch_size}, {self.patience}")
+
+
+def with_policy_defaults(config: BCConfig) -> BCConfig:
+    """``config`` with the policy's own ``bc_defaults`` wherever ``config`` holds BCConfig's default."""
+    from eril.policy.factory import config_class
+
+    defaults = BCConfig(policy=config.policy)
+    changes = {
+        name: value
+        for name, value in config_class(config.policy).bc_defaults.items()
+        if getattr(config, name) == getattr(defaults, name)
+    }
+    return replace(config, **changes) if changes else config
 
 
 def resume_settings(config: BCConfig) -> dict:
@@ -149,7 +163,8 @@ def train_policy(rows: pd.DataFrame, policy_config: PolicyConfig, config: BCConf
     history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "elapsed_s": []}
     stopper = EarlyStopping(policy, config.patience)
     start_time = time.perf_counter()
-    for epoch in range(config.max_epochs):
+    bar = tqdm(range(config.max_epochs), desc=f"{policy_config.task}: epochs", leave=False, disable=None)
+    for epoch in bar:
         policy.train()
         order = torch.randperm(n, generator=generator).to(device)
         total = 0.0
@@ -166,6 +181,7 @@ def train_policy(rows: pd.DataFrame, policy_config: PolicyConfig, config: BCConf
         history["train_loss"].append(total / n)
         history["val_loss"].append(val_loss)
         history["elapsed_s"].append(time.perf_counter() - start_time)
+        bar.set_postfix(val_loss=f"{val_loss:.4g}", refresh=False)
         if stopper.step(val_loss, epoch):
             break
         if config.max_minutes is not None and history["elapsed_s"][-1] > 60.0 * config.max_minutes:

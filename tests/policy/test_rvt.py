@@ -134,3 +134,53 @@ def test_lambda_zero_is_plain_imitation_for_the_visual_policy(trained):
     without, _ = finetune_policy(policy, None, rows, config)
     for a, b in zip(with_predictor.state_dict().values(), without.state_dict().values(), strict=True):
         assert torch.equal(a, b)
+
+
+def test_clouds_round_trip_and_are_stored_at_every_expert_keyframe(cloud_dataset):
+    from eril.data.dataset import load_clouds
+    from eril.sim.point_cloud import decode_cloud, encode_cloud
+
+    clouds = load_clouds(cloud_dataset)
+    frame = load_key_actions(cloud_dataset)
+    expert = expert_rows(frame)
+    assert set(zip(clouds["episode"], clouds["k"], strict=True)) == set(
+        zip(expert["episode"], expert["k"], strict=True)
+    )
+    cloud = decode_cloud(clouds["points"].iloc[0])
+    assert cloud.shape == (1024, 6) and np.isfinite(cloud).all()
+    assert (cloud[:, 3:] >= 0).all() and (cloud[:, 3:] <= 1).all()
+    assert np.array_equal(decode_cloud(encode_cloud(cloud)), cloud)  # float16 / uint8 values survive exactly
+
+
+def test_environment_fuses_the_same_kind_of_cloud():
+    from eril.tasks.env import EnvUsageError, TaskEnv
+
+    env = TaskEnv(TASK, point_cloud=512)
+    obs, _ = env.reset(seed=3)
+    again, _ = env.reset(seed=3)
+    env.close()
+    assert obs["point_cloud"].shape == (512, 6) and obs["point_cloud"].dtype == np.float32
+    assert np.array_equal(obs["point_cloud"], again["point_cloud"])  # deterministic fusion
+    assert obs["point_cloud"][:, 2].min() >= 0.6  # cropped to the scene bounds
+    with pytest.raises(EnvUsageError, match="point_cloud"):
+        TaskEnv(TASK, point_cloud=-1)
+
+
+def test_a_dataset_without_clouds_is_refused_with_the_command_that_makes_one(filtered_dataset):
+    from eril.errors import ErilError
+
+    frame = load_key_actions(filtered_dataset)
+    info = read_info(filtered_dataset)["tasks"][TASK]
+    config = policy_config_for(TASK, info, BCConfig(policy="rvt"))
+    with pytest.raises(ErilError, match="--point-cloud 4096"):
+        attach_clouds(frame, filtered_dataset, config)
+
+
+def test_a_cloud_of_another_size_is_refused(cloud_dataset):
+    from eril.errors import ErilError
+
+    frame = load_key_actions(cloud_dataset)
+    info = read_info(cloud_dataset)["tasks"][TASK]
+    config = policy_config_for(TASK, info, BCConfig(policy="rvt", policy_settings={"point_cloud_points": 2048}))
+    with pytest.raises(ErilError, match="holds clouds of \\[1024\\] points"):
+        attach_clouds(frame, cloud_dataset, config)

@@ -5,20 +5,26 @@ TCP position and the key-action index (RVT's proprioception), and the instructio
 variation as a hashed bag of words (no pretrained language model can be downloaded here; words
 shared between instructions share embeddings). No object state.
 
-How (RVT / RVT-2, scaled to 2 cores):
+How (RVT-2, scaled to 2 cores):
 
 1. the cloud is mapped into the cube [-1, 1]^3 of the scene bounds and, in training, moved
    together with the target by a random SE(3) perturbation (yaw about z and a translation);
-2. it is rendered into three virtual orthographic views (top, front, right;
-   :mod:`eril.policy.rvt.render`) with RVT's 10 channels;
-3. each view goes through a shared convolutional encoder down to (S/8)^2 tokens; the tokens
-   are mixed by transformer layers first within each view, then across all views (RVT's
+2. stage 1 renders it into three virtual orthographic views (top, front, right;
+   :mod:`eril.policy.rvt.render`) with RVT's 10 channels, at 32 px (3 cm a pixel);
+3. each view goes through a shared convolutional encoder down to (S/4)^2 tokens; the tokens
+   are mixed by a transformer layer within each view, then one across all views (RVT's
    within-view then cross-view attention), with the instruction, proprioception and learned
-   position embeddings added; a convolutional decoder with skip connections upsamples them back
-   to one translation heatmap per view (RVT-2's learned upsampling, convolutional here);
-4. rotation (3 x 72 Euler bins, scipy "xyz", 5 deg), gripper and collision logits come from
-   each view's features pooled under its own heatmap (the features where the action is) and
-   max-pooled over the view.
+   position embeddings added; a convolutional decoder with a skip connection upsamples them
+   back to one translation heatmap per view (RVT-2's learned upsampling, convolutional here);
+4. stage 2 (RVT-2's coarse-to-fine) re-renders the cloud zoomed 4x around stage 1's point
+   (8 mm a pixel; in training around the target moved by up to 5 cm, RVT-2's teacher forcing)
+   and predicts the heatmaps again, and from its features the rotation (3 x 72 Euler bins,
+   scipy "xyz", 5 deg), gripper and collision logits: each view's features pooled under its own
+   heatmap (the features where the action is) and its max-pooled tokens.
+
+The sizes (32 px, width 64, one layer each way per stage, 0.38 M parameters) are what 2 cores
+train: measured 37 samples/s on one thread of a loaded machine (a 128-wide model with two
+layers each way: 16 samples/s; 64 px, 3x3 convolution pairs: 6 samples/s).
 
 Losses are RVT's: cross-entropy of each view's heatmap against a Gaussian target (sigma 1.5
 px; its entropy is a floor of the loss), cross-entropy of each rotation axis's bins, and binary
