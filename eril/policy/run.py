@@ -28,6 +28,13 @@ def selection_loss(record: dict) -> float:
     return float(record["val_parts"].get("chosen", record["val_loss"]))
 
 
+def snapshot_dir(directory: Path, minutes: float) -> Path:
+    """Where the snapshot at ``minutes`` of the policy trained into ``out/<task>`` goes:
+    ``out/snapshots/<m>min/<task>`` (a policy directory ``eril evaluate --policy`` takes)."""
+    directory = Path(directory)
+    return directory.parent / "snapshots" / f"{minutes:g}min" / directory.name
+
+
 def train_task_policy(
     frame,
     task_info: dict,
@@ -71,7 +78,15 @@ def train_task_policy(
     if restarts > 1:  # only then a key: checkpoints from before restarts existed still resume
         expected["restarts"] = restarts
     if not check_or_retrain(directory, expected, overwrite):
-        runs = [train_policy(rows, policy_config, replace(config, seed=config.seed + RESTART_STRIDE * r))
+
+        def save_snapshot(minutes: float, policy, record: dict) -> None:
+            where = snapshot_dir(directory, minutes)
+            save_policy(policy, where, {**expected, "train": {"snapshot": record}})
+
+        if config.snapshot_minutes and restarts > 1:
+            raise ErilError("snapshots and restarts do not combine: snapshots are of one training")
+        snapshot = save_snapshot if config.snapshot_minutes else None
+        runs = [train_policy(rows, policy_config, replace(config, seed=config.seed + RESTART_STRIDE * r), snapshot)
                 for r in range(restarts)]  # fmt: skip
         policy, record = min(runs, key=lambda run: selection_loss(run[1]))
         if restarts > 1:

@@ -223,3 +223,17 @@ def test_restarts_keep_the_lowest_validation_loss(rows, task_info, tmp_path):
     assert train_task_policy(rows, task_info, TASK, tmp_path / "p", config, restarts=2) == record
     single = train_task_policy(rows, task_info, TASK, tmp_path / "q", config)
     assert "restart_selection_losses" not in single
+
+
+def test_snapshots_keep_the_best_policy_so_far_at_each_training_time(rows, task_info):
+    config = BCConfig(policy="state_mlp", max_epochs=6, patience=6, snapshot_minutes=[1e-6, 1e6])
+    taken = []
+    policy, record = train_policy(
+        rows, policy_config_for(TASK, task_info, config), config, lambda m, p, r: taken.append((m, p, r))
+    )
+    assert [m for m, _, _ in taken] == [1e-6, 1e6]
+    early, late = taken[0][2], taken[1][2]
+    assert early["epochs"] == 1 and late["epochs"] == 6  # the first after epoch 1; the never-reached one at the end
+    batch = policy_batch(rows, policy.config)
+    with torch.no_grad():  # the snapshot past the end of training is the final (best) policy
+        assert torch.equal(taken[1][1](batch).position, policy(batch).position)
