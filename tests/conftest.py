@@ -30,11 +30,13 @@ def filtered_dataset(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def cloud_dataset(tmp_path_factory):
-    """A real push_buttons dataset of 8 episodes with a 1,024-point camera cloud at each keyframe."""
+    """Real push_buttons and reach_and_drag datasets of 8 episodes each, with a 1,024-point camera
+    cloud at each keyframe."""
     from eril.data.collect import CollectConfig, collect
 
     out = tmp_path_factory.mktemp("ds") / "push_cloud"
-    collect(CollectConfig(tasks=["push_buttons"], demos=8, out=str(out), seed=7, point_cloud=1024), command="test")
+    tasks = ["push_buttons", "reach_and_drag"]
+    collect(CollectConfig(tasks=tasks, demos=8, out=str(out), seed=7, point_cloud=1024), command="test")
     return out
 
 

@@ -51,6 +51,8 @@ class PolicyConfig:
     # Behaviour-cloning settings (eril.policy.train.BCConfig fields) this policy trains with where
     # the user leaves BCConfig's default: e.g. a time budget for a policy that is slow to train.
     bc_defaults: ClassVar[dict] = {}
+    # True: behaviour cloning trains one model on all the tasks asked for (eril.policy.multitask).
+    multitask: ClassVar[bool] = False
 
     task: str = ""
     num_variations: int = 1

@@ -13,6 +13,8 @@ from eril.data.schema import read_info
 from eril.errors import ErilError
 from eril.policy.checkpoint import save_policy
 from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows
+from eril.policy.factory import config_class
+from eril.policy.multitask import train_multitask_policies
 from eril.policy.train import BCConfig, policy_config_for, resume_settings, train_policy, with_policy_defaults
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
@@ -111,10 +113,17 @@ def train_policies(
     frame = load_key_actions(dataset, tasks)
     tasks = tasks or sorted(frame["task"].unique())
     rows = []
-    for task in tqdm(tasks, desc="behaviour cloning", leave=False):
-        record = train_task_policy(
-            frame, info["tasks"][task], task, out / task, config, overwrite, restarts, dataset=dataset
-        )
+    if config_class(config.policy).multitask:
+        if restarts > 1:
+            raise ErilError(f"the {config.policy} policy trains one model for all tasks: restarts are not available")
+        records = train_multitask_policies(frame, info, tasks, out, config, overwrite, dataset=dataset)
+    else:
+        records = {}
+        for task in tqdm(tasks, desc="behaviour cloning", leave=False):
+            records[task] = train_task_policy(
+                frame, info["tasks"][task], task, out / task, config, overwrite, restarts, dataset=dataset
+            )
+    for task, record in records.items():
         rows.append(
             [
                 paper_name(task),
@@ -125,6 +134,8 @@ def train_policies(
             ]
         )
     headers = ["Task", "val L_task", "val position error [cm]", "val rotation error [deg]", "best epoch"]
+    if config_class(config.policy).multitask:  # one model: its validation is over all tasks at once
+        headers[0] = "Task (one multi-task model: validation over all tasks)"
     table = markdown_table(headers, rows, digits=3)
     (out / "bc_validation.md").write_text(table)
     return table

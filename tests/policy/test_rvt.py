@@ -184,3 +184,30 @@ def test_a_cloud_of_another_size_is_refused(cloud_dataset):
     config = policy_config_for(TASK, info, BCConfig(policy="rvt", policy_settings={"point_cloud_points": 2048}))
     with pytest.raises(ErilError, match="holds clouds of \\[1024\\] points"):
         attach_clouds(frame, cloud_dataset, config)
+
+
+def test_one_multitask_model_is_saved_as_a_checkpoint_per_task(cloud_dataset, tmp_path):
+    from eril.policy.checkpoint import load_policy
+    from eril.policy.multitask import TASK_BUFFERS, train_multitask_policies
+
+    tasks = ["push_buttons", "reach_and_drag"]
+    frame = load_key_actions(cloud_dataset)
+    info = read_info(cloud_dataset)
+    config = BCConfig(policy="rvt", policy_settings=SETTINGS, max_epochs=2, patience=2, batch_size=16)
+    train_multitask_policies(frame, info, tasks, tmp_path, config, dataset=cloud_dataset)
+    push, push_meta = load_policy(tmp_path / "push_buttons", task="push_buttons")
+    reach, _ = load_policy(tmp_path / "reach_and_drag", task="reach_and_drag")
+    assert push_meta["multitask"] == tasks
+    shared = [k for k in push.state_dict() if k not in TASK_BUFFERS]
+    assert all(torch.equal(push.state_dict()[k], reach.state_dict()[k]) for k in shared)
+    assert (
+        reach.config.descriptions
+        == policy_config_for("reach_and_drag", info["tasks"]["reach_and_drag"], config).descriptions
+    )
+    assert reach.instruction_bag.shape[0] == reach.config.num_variations
+    # each copy knows its own task's demonstration length
+    reach_rows = expert_rows(frame[frame["task"] == "reach_and_drag"])
+    assert int(reach.demo_length.max()) == int(reach_rows["k"].max()) + 1
+    before = (tmp_path / "push_buttons" / "model.safetensors").stat().st_mtime_ns
+    train_multitask_policies(frame, info, tasks, tmp_path, config, dataset=cloud_dataset)  # resumes: nothing to do
+    assert (tmp_path / "push_buttons" / "model.safetensors").stat().st_mtime_ns == before
