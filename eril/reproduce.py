@@ -85,7 +85,8 @@ from eril.layout import RunLayout
 from eril.parallel import die_with_parent
 from eril.policy.checkpoint import load_policy
 from eril.policy.data import attach_clouds, policy_batch
-from eril.policy.factory import make_config
+from eril.policy.factory import config_class, make_config
+from eril.policy.multitask import train_multitask_policies
 from eril.policy.run import train_task_policy
 from eril.policy.train import BCConfig
 from eril.predictor.run import train_task_predictor
@@ -150,7 +151,8 @@ class ReproduceConfig:
             workers=workers,
             seed=seed,
             predictor=PredictorConfig(max_epochs=600, patience=150),
-            bc=BCConfig(max_epochs=500, patience=100),
+            # A policy trained on a time budget (the visual one) gets 15 s a task here.
+            bc=BCConfig(max_epochs=500, patience=100, max_minutes=_quick_minutes(policy)),
             finetune=FinetuneConfig(max_epochs=60, patience=20),
         )
 
@@ -162,6 +164,12 @@ class ReproduceConfig:
                 raise ErilError("this eril's behaviour cloning has one built-in policy: leave out --policy")
             bc = replace(bc, policy=self.policy)
         return bc
+
+
+def _quick_minutes(policy: str | None) -> float | None:
+    from eril.policy.factory import DEFAULT_POLICY
+
+    return 0.25 if config_class(policy or DEFAULT_POLICY).bc_defaults.get("max_minutes") else None
 
 
 @dataclass(frozen=True)
@@ -231,8 +239,10 @@ def train_task(job: tuple[ReproduceConfig, str]) -> str:
     for kind, filtered in (("filtered", True), ("unfiltered", False)):
         pconf = replace(config.predictor, filtered=filtered, seed=config.seed)
         train_task_predictor(rows, [task], run.predictor(kind, task), pconf, f"{task} ({kind})")
-    # 2. the pretrained baselines: behaviour cloning, one per training seed
-    for s in range(config.train_seeds):
+    # 2. the pretrained baselines: behaviour cloning, one per training seed (a multi-task policy's
+    # are trained before the per-task jobs, by train_multitask_baselines)
+    multitask = config_class(config.bc_config(0).policy).multitask
+    for s in range(config.train_seeds if not multitask else 0):
         directory = run.policy(layout.BASELINE, s, task)
         train_task_policy(frame, info["tasks"][task], task, directory, config.bc_config(s), dataset=run.dataset)
     # 3. the internal-features predictor: inputs extended with baseline seed 0's hidden features
@@ -256,11 +266,29 @@ def train_task(job: tuple[ReproduceConfig, str]) -> str:
             )
     # 5. data efficiency: the baseline (seed 0) on the first n demos of the task
     for n in data_efficiency_points(config):
-        if n < config.demos:
+        if n < config.demos and not multitask:
             subset = frame[frame["episode"] < n]
             directory = run.data_efficiency(n).policy(layout.BASELINE, 0, task)
             train_task_policy(subset, info["tasks"][task], task, directory, config.bc_config(0), dataset=run.dataset)
     return task
+
+
+def train_multitask_baselines(config: ReproduceConfig, run: RunLayout, log=print) -> None:
+    """The baselines of a multi-task policy: one model on all tasks per training seed, and per
+    data-efficiency point, each using all the run's workers as torch threads."""
+    frame = load_key_actions(run.dataset, config.tasks)
+    info = read_info(run.dataset)
+    for s in range(config.train_seeds):
+        log(f"      multi-task behaviour cloning, training seed {s}")
+        bc = replace(config.bc_config(s), threads=config.workers)
+        train_multitask_policies(frame, info, config.tasks, run.policies(layout.BASELINE, s), bc, dataset=run.dataset)
+    for n in data_efficiency_points(config):
+        if n < config.demos:
+            log(f"      multi-task behaviour cloning on {n} demos per task")
+            bc = replace(config.bc_config(0), threads=config.workers)
+            where = run.data_efficiency(n).policies(layout.BASELINE, 0)
+            subset = frame[frame["episode"] < n]
+            train_multitask_policies(subset, info, config.tasks, where, bc, dataset=run.dataset)
 
 
 def _train_internal_predictor(config: ReproduceConfig, run: RunLayout, rows, task: str) -> bool:
@@ -326,6 +354,8 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
     log(f"[3/5] predictors, baselines and fine-tuning ({n_models} policies per task)")
     if not formulations_available() and any(f != layout.FIXED for f in config.formulations):
         log("      (this eril's fine-tuning has the paper's fixed formulation only: the others are skipped)")
+    if config_class(config.bc_config(0).policy).multitask:
+        train_multitask_baselines(config, run, log)
     jobs = [(config, task) for task in config.tasks]
     if config.workers > 1:
         # Workers die with this process: a killed reproduce leaves no training running on.

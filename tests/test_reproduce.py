@@ -109,3 +109,34 @@ def test_reproduce_end_to_end(tmp_path):
     text = (quick / "README.md").read_text()
     assert "smoke test, not evidence" in text and "none is claimed" in text
     assert "lowers work by" not in text and "raises work by" not in text
+
+
+def test_reproduce_runs_the_paper_with_the_visual_policy(tmp_path):
+    """`eril reproduce --policy rvt`: clouds are collected, one multi-task model per training seed
+    (and per data-efficiency point) is trained, fine-tuned per task and evaluated from pixels."""
+    config = ReproduceConfig(
+        out=str(tmp_path / "run"),
+        tasks=["push_buttons", "reach_and_drag"],
+        demos=6,
+        eval_episodes=1,
+        train_seeds=1,
+        side_episodes=1,
+        lambdas=[10.0],
+        formulations=["fixed"],
+        policy="rvt",
+        counterfactuals=1,
+        data_efficiency=[3, 6],
+        data_efficiency_episodes=1,
+        workers=1,
+        predictor=PredictorConfig(max_epochs=20, patience=20),
+        bc=BCConfig(max_epochs=2, patience=2, policy_settings={"point_cloud_points": 512}),
+        finetune=FinetuneConfig(max_epochs=1, patience=1),
+    )
+    report = reproduce(config, log=lambda *_: None)
+    assert (report / "table2_main.md").exists() and (report / "data_efficiency.md").exists()
+    run = RunLayout(config.out)
+    meta = json.loads((run.policy("baseline", 0, "reach_and_drag") / "config.json").read_text())
+    assert meta["policy_type"] == "rvt" and meta["multitask"] == config.tasks
+    assert json.loads((run.policy("lambda_10", 0, "push_buttons") / "config.json").read_text())["policy_type"] == "rvt"
+    info = json.loads(run.eval_info("lambda_10", 0).read_text())
+    assert {r["task"] for r in info["per_episode"]} == set(config.tasks)
