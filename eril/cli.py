@@ -174,11 +174,11 @@ def _cmd_train_predictor(args: argparse.Namespace) -> int:
     return 0
 
 
-def _minutes_list(text: str) -> list[float]:
+def _epoch_list(text: str) -> list[int]:
     try:
-        return [float(m) for m in text.split(",") if m.strip()]
+        return [int(e) for e in text.split(",") if e.strip()]
     except ValueError:
-        raise ErilError(f"--snapshot-minutes takes comma-separated minutes, e.g. 2,4; got {text!r}") from None
+        raise ErilError(f"--snapshot-epochs takes comma-separated epoch counts, e.g. 10,20; got {text!r}") from None
 
 
 def _cmd_train_policy(args: argparse.Namespace) -> int:
@@ -197,7 +197,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         max_minutes=args.max_minutes,
         device=args.device,
         threads=args.threads,
-        snapshot_minutes=_minutes_list(args.snapshot_minutes),
+        snapshot_epochs=_epoch_list(args.snapshot_epochs),
     )
     print(train_policies(args.dataset, args.out, tasks, config, overwrite=args.overwrite, restarts=args.restarts))
     print(f"{args.policy} policies in {args.out}/<task>")
@@ -507,10 +507,10 @@ def build_parser() -> argparse.ArgumentParser:
     tpol.add_argument("--device", default="cpu", help="cpu, or cuda where a GPU exists")
     tpol.add_argument("--threads", type=int, default=1, help="torch threads per training")
     tpol.add_argument(
-        "--snapshot-minutes",
+        "--snapshot-epochs",
         default="",
-        help="comma-separated training times [min]: also save the best policy so far at each, under "
-        "OUT/snapshots/<m>min/<task> (success against training time)",
+        help="comma-separated epoch counts: also save the best policy so far after each, under "
+        "OUT/snapshots/epoch_<n>/<task> (success against training time)",
     )
     tpol.add_argument(
         "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"

@@ -86,15 +86,15 @@ def train_multitask_policies(
     )
     joint = rows.assign(variation=rows["task_variation"])
 
-    def save_all(policy, record: dict, minutes: float | None = None) -> None:
+    def save_all(policy, record: dict, epochs: int | None = None) -> None:
         from eril.policy.run import snapshot_dir
 
         for task in tasks:
-            directory = out / task if minutes is None else snapshot_dir(out / task, minutes)
+            directory = out / task if epochs is None else snapshot_dir(out / task, epochs)
             save_policy(task_copy(policy, task_configs[task], rows[rows["task"] == task]), directory,
                         {**expected[task], "train": record})  # fmt: skip
 
-    policy, record = train_policy(joint, joint_config, budget, lambda m, p, r: save_all(p, {"snapshot": r}, m))
+    policy, record = train_policy(joint, joint_config, budget, lambda e, p, r: save_all(p, {"snapshot": r}, e))
     record = {**record, "tasks": list(tasks), "variation_offsets": offsets}
     save_all(policy, record)
     training_curves(

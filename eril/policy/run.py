@@ -30,11 +30,11 @@ def selection_loss(record: dict) -> float:
     return float(record["val_parts"].get("chosen", record["val_loss"]))
 
 
-def snapshot_dir(directory: Path, minutes: float) -> Path:
-    """Where the snapshot at ``minutes`` of the policy trained into ``out/<task>`` goes:
-    ``out/snapshots/<m>min/<task>`` (a policy directory ``eril evaluate --policy`` takes)."""
+def snapshot_dir(directory: Path, epochs: int) -> Path:
+    """Where the snapshot after ``epochs`` of the policy trained into ``out/<task>`` goes:
+    ``out/snapshots/epoch_<n>/<task>`` (a policy directory ``eril evaluate --policy`` takes)."""
     directory = Path(directory)
-    return directory.parent / "snapshots" / f"{minutes:g}min" / directory.name
+    return directory.parent / "snapshots" / f"epoch_{epochs}" / directory.name
 
 
 def train_task_policy(
@@ -81,13 +81,13 @@ def train_task_policy(
         expected["restarts"] = restarts
     if not check_or_retrain(directory, expected, overwrite):
 
-        def save_snapshot(minutes: float, policy, record: dict) -> None:
-            where = snapshot_dir(directory, minutes)
+        def save_snapshot(epochs: int, policy, record: dict) -> None:
+            where = snapshot_dir(directory, epochs)
             save_policy(policy, where, {**expected, "train": {"snapshot": record}})
 
-        if config.snapshot_minutes and restarts > 1:
+        if config.snapshot_epochs and restarts > 1:
             raise ErilError("snapshots and restarts do not combine: snapshots are of one training")
-        snapshot = save_snapshot if config.snapshot_minutes else None
+        snapshot = save_snapshot if config.snapshot_epochs else None
         runs = [train_policy(rows, policy_config, replace(config, seed=config.seed + RESTART_STRIDE * r), snapshot)
                 for r in range(restarts)]  # fmt: skip
         policy, record = min(runs, key=lambda run: selection_loss(run[1]))

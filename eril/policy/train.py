@@ -48,15 +48,16 @@ class BCConfig:
     # on the machine's speed, which is why the record keeps every epoch's elapsed time.
     max_minutes: float | None = None
     device: str = "cpu"  # where the policy trains ("cuda" where a GPU exists); checkpoints are CPU tensors
-    # Keep the best-so-far policy at these elapsed training times [min] as well (the curve of
-    # success against training time); saved by train-policy under <out>/snapshots/<m>min/<task>.
-    snapshot_minutes: list[float] = field(default_factory=list)
+    # Keep the best-so-far policy after these epochs as well (the curve of success against
+    # training time: the record has each epoch's elapsed time); saved by train-policy under
+    # <out>/snapshots/epoch_<n>/<task>. Epochs, not minutes: the same snapshot under any load.
+    snapshot_epochs: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ErilError(f"max_minutes must be a positive number of minutes, got {self.max_minutes}")
-        if any(not m > 0 for m in self.snapshot_minutes):
-            raise ErilError(f"snapshot_minutes must be positive minutes, got {self.snapshot_minutes}")
+        if any(isinstance(e, bool) or not isinstance(e, int) or e < 1 for e in self.snapshot_epochs):
+            raise ErilError(f"snapshot_epochs must be epoch counts of at least 1, got {self.snapshot_epochs}")
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ErilError(f"device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
         if self.max_epochs < 1:
@@ -92,7 +93,7 @@ def resume_settings(config: BCConfig) -> dict:
     (checkpoints from before the option resume)."""
     settings = asdict(config)
     del settings["device"]
-    for optional in ("max_minutes", "snapshot_minutes"):
+    for optional in ("max_minutes", "snapshot_epochs"):
         if not settings[optional]:
             del settings[optional]
     return settings
@@ -143,27 +144,28 @@ def policy_config_for(task: str, task_info: dict, config: BCConfig) -> PolicyCon
     )
 
 
-def _snapshot(minutes: float, policy: KeyframePolicy, stopper: EarlyStopping, history: dict, on_snapshot) -> None:
+def _snapshot(epochs: int, policy: KeyframePolicy, stopper: EarlyStopping, history: dict, on_snapshot) -> None:
     if on_snapshot is None:
         return
     copy_ = copy.deepcopy(policy).cpu()
     copy_.load_state_dict({k: v.cpu() for k, v in stopper.best_state.items()})
     copy_.eval()
-    record = {"minutes": minutes, "epochs": len(history["val_loss"]), "best_epoch": stopper.best_epoch}
-    on_snapshot(minutes, copy_, record)
+    trained = len(history["val_loss"])
+    record = {"epochs": trained, "elapsed_s": history["elapsed_s"][-1], "best_epoch": stopper.best_epoch}
+    on_snapshot(epochs, copy_, record)
 
 
 def train_policy(
     rows: pd.DataFrame,
     policy_config: PolicyConfig,
     config: BCConfig,
-    on_snapshot: Callable[[float, KeyframePolicy, dict], None] | None = None,
+    on_snapshot: Callable[[int, KeyframePolicy, dict], None] | None = None,
 ) -> tuple[KeyframePolicy, dict]:
     """Behaviour-clone one task's successful expert demos; returns the policy and its training record.
 
-    ``on_snapshot(minutes, policy, record)``: called with a CPU copy of the best-so-far policy
-    when training passes each of ``config.snapshot_minutes`` (and for the ones it never reaches,
-    with the final policy)."""
+    ``on_snapshot(epochs, policy, record)``: called with a CPU copy of the best-so-far policy
+    after each of ``config.snapshot_epochs`` (and for the ones training never reaches, with the
+    final policy)."""
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     rows = expert_rows(rows)
@@ -189,7 +191,7 @@ def train_policy(
     n = train["action"].shape[0]
     history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "elapsed_s": []}
     stopper = EarlyStopping(policy, config.patience)
-    pending = sorted(config.snapshot_minutes)
+    pending = sorted(config.snapshot_epochs)
     start_time = time.perf_counter()
     bar = tqdm(range(config.max_epochs), desc=f"{policy_config.task}: epochs", leave=False, disable=None)
     for epoch in bar:
@@ -211,15 +213,15 @@ def train_policy(
         history["elapsed_s"].append(time.perf_counter() - start_time)
         bar.set_postfix(val_loss=f"{val_loss:.4g}", refresh=False)
         stop = stopper.step(val_loss, epoch)
-        while pending and history["elapsed_s"][-1] >= 60.0 * pending[0]:
+        while pending and epoch + 1 >= pending[0]:
             _snapshot(pending.pop(0), policy, stopper, history, on_snapshot)
         if stop:
             break
         if config.max_minutes is not None and history["elapsed_s"][-1] > 60.0 * config.max_minutes:
             break
     stopper.restore()
-    for minutes in pending:  # budgets past the end of training: the final policy
-        _snapshot(minutes, policy, stopper, history, on_snapshot)
+    for epochs in pending:  # past the end of training: the final policy
+        _snapshot(epochs, policy, stopper, history, on_snapshot)
     _, val_parts = evaluate_loss(policy, val)
     policy.cpu()
     record = {

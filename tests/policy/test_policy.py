@@ -225,13 +225,13 @@ def test_restarts_keep_the_lowest_validation_loss(rows, task_info, tmp_path):
     assert "restart_selection_losses" not in single
 
 
-def test_snapshots_keep_the_best_policy_so_far_at_each_training_time(rows, task_info):
-    config = BCConfig(policy="state_mlp", max_epochs=6, patience=6, snapshot_minutes=[1e-6, 1e6])
+def test_snapshots_keep_the_best_policy_so_far_after_each_epoch_count(rows, task_info):
+    config = BCConfig(policy="state_mlp", max_epochs=6, patience=6, snapshot_epochs=[1, 100])
     taken = []
     policy, record = train_policy(
         rows, policy_config_for(TASK, task_info, config), config, lambda m, p, r: taken.append((m, p, r))
     )
-    assert [m for m, _, _ in taken] == [1e-6, 1e6]
+    assert [e for e, _, _ in taken] == [1, 100]
     early, late = taken[0][2], taken[1][2]
     assert early["epochs"] == 1 and late["epochs"] == 6  # the first after epoch 1; the never-reached one at the end
     batch = policy_batch(rows, policy.config)
