@@ -199,7 +199,11 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         threads=args.threads,
         snapshot_epochs=_epoch_list(args.snapshot_epochs),
     )
-    print(train_policies(args.dataset, args.out, tasks, config, overwrite=args.overwrite, restarts=args.restarts))
+    print(
+        train_policies(
+            args.dataset, args.out, tasks, config, args.overwrite, args.restarts, select_episodes=args.select_episodes
+        )
+    )
     print(f"{args.policy} policies in {args.out}/<task>")
     return 0
 
@@ -521,6 +525,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=1,
         help="train N times (seeds seed + 1000 r), keep the lowest executed-action validation loss",
+    )
+    tpol.add_argument(
+        "--select-episodes",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --restarts: keep the restart that solves most of N validation scenes (closed loop)",
     )
     tpol.set_defaults(func=_cmd_train_policy)
     ft = sub.add_parser("finetune", help="energy-regularised fine-tuning: L_task + lambda * normalised predicted work")

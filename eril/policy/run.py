@@ -15,6 +15,7 @@ from eril.policy.checkpoint import save_policy
 from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows
 from eril.policy.factory import config_class
 from eril.policy.multitask import train_multitask_policies
+from eril.policy.selection import validation_success
 from eril.policy.train import BCConfig, policy_config_for, resume_settings, train_policy, with_policy_defaults
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
@@ -46,6 +47,7 @@ def train_task_policy(
     overwrite: bool = False,
     restarts: int = 1,
     dataset: str | Path | None = None,
+    select_episodes: int = 0,
 ) -> dict:
     """Behaviour-clone ``task`` into ``directory`` unless it is there from the same demos and
     settings (another dataset or settings there: :class:`eril.errors.ResumeError`, or retrain with
@@ -58,9 +60,14 @@ def train_task_policy(
     this loss 79.0 % against 81.8 % for seed 0 alone (-2.8 points [-4.7, -1.0]): it picked the
     better seed on the shape sorter (+17) and turn_tap (+16) and a much worse one on stack_cups
     (-53) and push_buttons (-13). Validation on demo states does not predict closed-loop success
-    here, so the default is 1; the option stays for policies where it does."""
+    here, so the default is 1; the option stays for policies where it does.
+
+    ``select_episodes`` > 0 (with restarts > 1): choose instead by success on that many validation
+    scenes (:mod:`eril.policy.selection`), ties by the validation loss."""
     if restarts < 1:
         raise ErilError(f"restarts must be at least 1, got {restarts}")
+    if select_episodes < 0 or (select_episodes and restarts < 2):
+        raise ErilError(f"select_episodes chooses among restarts: give --restarts 2 or more (got {restarts})")
     config = with_policy_defaults(config)
     rows = expert_rows(frame[frame["task"] == task])
     columns = ["episode", "k", "variation", "observation.state", "observation.task_state", "action"]
@@ -79,6 +86,8 @@ def train_task_policy(
     }
     if restarts > 1:  # only then a key: checkpoints from before restarts existed still resume
         expected["restarts"] = restarts
+    if select_episodes:
+        expected["select_episodes"] = select_episodes
     if not check_or_retrain(directory, expected, overwrite):
 
         def save_snapshot(epochs: int, policy, record: dict) -> None:
@@ -90,9 +99,15 @@ def train_task_policy(
         snapshot = save_snapshot if config.snapshot_epochs else None
         runs = [train_policy(rows, policy_config, replace(config, seed=config.seed + RESTART_STRIDE * r), snapshot)
                 for r in range(restarts)]  # fmt: skip
-        policy, record = min(runs, key=lambda run: selection_loss(run[1]))
+        success = (
+            [validation_success(p, task, select_episodes, config.seed) for p, _ in runs] if select_episodes else []
+        )
+        best = min(range(restarts), key=lambda r: (-success[r] if success else 0.0, selection_loss(runs[r][1])))
+        policy, record = runs[best]
         if restarts > 1:
             record = {**record, "restart_selection_losses": [selection_loss(run[1]) for run in runs]}
+        if success:
+            record = {**record, "restart_validation_success": success, "chosen_restart": best}
         save_policy(policy, directory, {**expected, "train": record})
         training_curves(directory / "curve.png", record["history"], f"{task}: behaviour cloning", record["best_epoch"])
     return json.loads((directory / "config.json").read_text())["train"]
@@ -105,6 +120,7 @@ def train_policies(
     config: BCConfig | None = None,
     overwrite: bool = False,
     restarts: int = 1,
+    select_episodes: int = 0,
 ):
     """Train (or resume) a policy per task into ``out/<task>``; writes a validation table."""
     config = config or BCConfig()
@@ -121,7 +137,7 @@ def train_policies(
         records = {}
         for task in tqdm(tasks, desc="behaviour cloning", leave=False):
             records[task] = train_task_policy(
-                frame, info["tasks"][task], task, out / task, config, overwrite, restarts, dataset=dataset
+                frame, info["tasks"][task], task, out / task, config, overwrite, restarts, dataset, select_episodes
             )
     for task, record in records.items():
         rows.append(

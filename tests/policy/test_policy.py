@@ -7,6 +7,7 @@ import torch
 from eril.cli import main
 from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
+from eril.errors import ErilError
 from eril.policy import DEFAULT_POLICY, registered_policies
 from eril.policy.checkpoint import PolicyCheckpointError, load_policy, save_policy
 from eril.policy.data import attach_clouds, policy_batch
@@ -237,3 +238,22 @@ def test_snapshots_keep_the_best_policy_so_far_after_each_epoch_count(rows, task
     batch = policy_batch(rows, policy.config)
     with torch.no_grad():  # the snapshot past the end of training is the final (best) policy
         assert torch.equal(taken[1][1](batch).position, policy(batch).position)
+
+
+def test_restarts_chosen_by_closed_loop_success_on_validation_scenes(rows, task_info, filtered_dataset, tmp_path):
+    from eril.evaluate.rollout import eval_seed
+    from eril.policy.run import train_task_policy
+    from eril.policy.selection import VALIDATION_SEED_OFFSET
+
+    frame = load_key_actions(filtered_dataset)
+    config = BCConfig(max_epochs=40, patience=40, batch_size=16)
+    record = train_task_policy(frame, task_info, TASK, tmp_path / TASK, config, restarts=2, select_episodes=3)
+    success = record["restart_validation_success"]
+    losses, chosen = record["restart_selection_losses"], record["chosen_restart"]
+    assert len(success) == 2 and success[chosen] == max(success)
+    if success[0] == success[1]:  # a tie goes to the lower validation loss
+        assert losses[chosen] == min(losses)
+    # validation scenes are not the evaluation scenes of any repeat
+    assert eval_seed(VALIDATION_SEED_OFFSET, TASK, 0) != eval_seed(0, TASK, 0)
+    with pytest.raises(ErilError, match="--restarts 2"):
+        train_task_policy(frame, task_info, TASK, tmp_path / "x", config, select_episodes=3)
