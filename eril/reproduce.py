@@ -151,7 +151,7 @@ class ReproduceConfig:
             workers=workers,
             seed=seed,
             predictor=PredictorConfig(max_epochs=600, patience=150),
-            # A policy trained on a time budget (the visual one) gets 15 s a task here.
+            # A policy trained on a time budget (the visual one) gets 3 minutes here.
             bc=BCConfig(max_epochs=500, patience=100, max_minutes=_quick_minutes(policy)),
             finetune=FinetuneConfig(max_epochs=60, patience=20),
         )
@@ -169,7 +169,7 @@ class ReproduceConfig:
 def _quick_minutes(policy: str | None) -> float | None:
     from eril.policy.factory import DEFAULT_POLICY
 
-    return 0.25 if config_class(policy or DEFAULT_POLICY).bc_defaults.get("max_minutes") else None
+    return 3.0 if config_class(policy or DEFAULT_POLICY).bc_defaults.get("max_minutes") else None
 
 
 @dataclass(frozen=True)

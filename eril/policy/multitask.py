@@ -8,8 +8,8 @@ words as a single-task model. The trained weights are then saved once per task, 
 ``out/<task>``, as an ordinary checkpoint of that task (its own descriptions and demo lengths):
 fine-tuning, evaluation and the task checks of checkpoints work on it unchanged.
 
-Budget: the policy's per-task ``max_minutes`` times the number of tasks (12 tasks x 7 min =
-84 min on the default settings), one process with ``threads`` torch threads.
+Budget: ``max_minutes`` is the budget of the one training (the RVT policy's default: 84 min,
+7 a task), in one process with ``threads`` torch threads.
 """
 
 from __future__ import annotations
@@ -67,9 +67,8 @@ def train_multitask_policies(
     rows, offsets = joint_rows(frame, task_configs, dataset)
     columns = ["task", "episode", "k", "variation", "observation.state", "action"]
     columns += [CLOUD_COLUMN] if CLOUD_COLUMN in rows.columns else []
-    budget = replace(config, max_minutes=config.max_minutes * len(tasks)) if config.max_minutes else config
     shared = {
-        "bc_config": resume_settings(budget),
+        "bc_config": resume_settings(config),
         "data_fingerprint": frame_fingerprint(rows[columns]),
         "multitask": list(tasks),
     }
@@ -94,7 +93,7 @@ def train_multitask_policies(
             save_policy(task_copy(policy, task_configs[task], rows[rows["task"] == task]), directory,
                         {**expected[task], "train": record})  # fmt: skip
 
-    policy, record = train_policy(joint, joint_config, budget, lambda e, p, r: save_all(p, {"snapshot": r}, e))
+    policy, record = train_policy(joint, joint_config, config, lambda e, p, r: save_all(p, {"snapshot": r}, e))
     record = {**record, "tasks": list(tasks), "variation_offsets": offsets}
     save_all(policy, record)
     training_curves(

@@ -16,9 +16,9 @@ from eril.sim.scene import WORKSPACE_MAX, WORKSPACE_MIN
 @dataclass
 class RVTConfig(PolicyConfig):
     type: ClassVar[str] = "rvt"
-    # A step costs ~100x a state policy's: smaller batches, and a time budget per task (a
-    # multi-task training of T tasks gets T times it).
-    bc_defaults: ClassVar[dict] = {"batch_size": 16, "max_epochs": 200, "patience": 50, "max_minutes": 7.0}
+    # A step costs ~100x a state policy's: small batches, and a time budget for the one training
+    # of all tasks (84 min: 12 tasks x 7 min).
+    bc_defaults: ClassVar[dict] = {"batch_size": 16, "max_epochs": 200, "patience": 50, "max_minutes": 84.0}
     multitask: ClassVar[bool] = True  # one model for all tasks, as RVT and RVT-2
 
     # Pixels and the robot's own state only: no object state (that is what makes it visual).
