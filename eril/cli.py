@@ -241,6 +241,17 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_select(args: argparse.Namespace) -> int:
+    from eril.policy.selection import select_policies
+    from eril.tasks.registry import parse_task_list
+
+    candidates = [c for c in args.candidates.split(",") if c]
+    table = select_policies(candidates, parse_task_list(args.tasks), args.episodes, args.out, args.seed, args.workers)
+    print(table)
+    print(f"selected policies in {args.out}/<task>; selection.md says which")
+    return 0
+
+
 def _cmd_diagnose(args: argparse.Namespace) -> int:
     from eril.evaluate.diagnose import diagnose
     from eril.tasks.registry import parse_task_list
@@ -582,6 +593,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--refine-radius", type=float, default=0.02, help="refinement trust region [m]")
     ev.set_defaults(func=_cmd_evaluate)
+    sel = sub.add_parser(
+        "select", help="per task, keep the candidate policy that solves most validation scenes (closed loop)"
+    )
+    sel.add_argument("--candidates", required=True, help="comma-separated policy directories (e.g. training seeds)")
+    sel.add_argument("--tasks", default="all")
+    sel.add_argument("--episodes", type=int, default=20, help="validation scenes per task and candidate")
+    sel.add_argument("--seed", type=int, default=0)
+    sel.add_argument("--workers", type=int, default=2)
+    sel.add_argument("--out", required=True)
+    sel.set_defaults(func=_cmd_select)
     diag = sub.add_parser(
         "diagnose", help="where policies depart from the scripted expert: error per key action, cause per failure"
     )
