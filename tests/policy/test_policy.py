@@ -257,3 +257,28 @@ def test_restarts_chosen_by_closed_loop_success_on_validation_scenes(rows, task_
     assert eval_seed(VALIDATION_SEED_OFFSET, TASK, 0) != eval_seed(0, TASK, 0)
     with pytest.raises(ErilError, match="--restarts 2"):
         train_task_policy(frame, task_info, TASK, tmp_path / "x", config, select_episodes=3)
+
+
+def test_select_keeps_the_candidate_that_solves_more_validation_scenes(trained, rows, task_info, tmp_path):
+    import json
+
+    from eril.policy.selection import select_policies
+
+    good, _ = trained
+    config = BCConfig(max_epochs=1, patience=1)
+    poor, _ = train_policy(rows, policy_config_for(TASK, task_info, config), config)
+    save_policy(poor, tmp_path / "a" / TASK)
+    save_policy(good, tmp_path / "b" / TASK)
+    table = select_policies([tmp_path / "a", tmp_path / "b"], [TASK], 3, tmp_path / "sel")
+    record = json.loads((tmp_path / "sel" / "selection.json").read_text())
+    success = record["validation_success"][TASK]
+    assert success[1] > success[0] and record["chosen"][TASK] == 1 and "Push Buttons" in table
+    assert (tmp_path / "sel" / TASK / "model.safetensors").read_bytes() == (
+        tmp_path / "b" / TASK / "model.safetensors"
+    ).read_bytes()
+    # the validation scenes are not the evaluation scenes
+    from eril.evaluate.rollout import evaluate
+
+    scenes = {r["seed"] for r in evaluate(tmp_path / "b", [TASK], 3)["per_episode"]}
+    validation = json.loads((tmp_path / "sel" / "validation" / "candidate_1" / "eval_info.json").read_text())
+    assert not scenes & {r["seed"] for r in validation["per_episode"]}
