@@ -43,6 +43,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
+import warnings
 
 import numpy as np
 import torch
@@ -313,7 +314,11 @@ class RVTPolicy(KeyframePolicy):
             translation = translation - (heat * log_probs).sum(dim=(-2, -1)).mean()
         # Rotation bins of the target in the augmented frame.
         quat = quat_multiply(self._yaw_quat(yaw), target[:, 3:7] / target[:, 3:7].norm(dim=-1, keepdim=True))
-        angles = Rotation.from_quat(quat.detach().cpu().numpy().astype(np.float64)).as_euler("xyz")
+        with warnings.catch_warnings():
+            # Side grasps (pitch +-90 deg) are Euler's gimbal lock: scipy sets the third angle to 0,
+            # one consistent choice for the same orientation, as RVT-2's bins make it too.
+            warnings.simplefilter("ignore", UserWarning)
+            angles = Rotation.from_quat(quat.detach().cpu().numpy().astype(np.float64)).as_euler("xyz")
         n = config.rotation_bins
         bins = np.floor((angles + math.pi) / (2 * math.pi) * n).astype(np.int64) % n
         bins = torch.as_tensor(bins, device=target.device)
