@@ -320,6 +320,37 @@ def evaluation_plan(config: ReproduceConfig) -> list[tuple[str, RunLayout, int, 
     return plan
 
 
+class StageClock:
+    """Wall time per stage summed over every invocation of a run (a resumed run included), in
+    ``OUT/timings.json``. ``add`` records a finished stage's seconds; ``lap`` records the time
+    since the last record of a running stage (after each trained task, each evaluation), so a
+    killed invocation loses at most the task it was working on."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._data = json.loads(path.read_text()) if path.exists() else {"totals": {}, "invocations": 0}
+        self._data["invocations"] = int(self._data.get("invocations", 0)) + 1
+        self._last = time.perf_counter()
+        self._write()
+
+    def add(self, stage: str, seconds: float) -> None:
+        totals = self._data["totals"]
+        totals[stage] = totals.get(stage, 0.0) + seconds
+        self._last = time.perf_counter()
+        self._write()
+
+    def lap(self, stage: str) -> None:
+        self.add(stage, time.perf_counter() - self._last)
+
+    def totals(self) -> dict:
+        return {**self._data["totals"], "invocations": self._data["invocations"]}
+
+    def _write(self) -> None:
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps(self._data, indent=2))
+        tmp.replace(self.path)
+
+
 def reproduce(config: ReproduceConfig, log=print) -> Path:
     """Run (or resume) every stage; returns the report directory."""
     from eril.evaluate.rollout import evaluate
@@ -329,6 +360,7 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
     run.root.mkdir(parents=True, exist_ok=True)
     run.config.write_text(json.dumps(asdict(config), indent=2))
     timings: dict[str, float] = {}
+    clock = StageClock(run.root / "timings.json")
 
     t0 = time.perf_counter()
     log(f"[1/5] collecting {config.demos} demos x {len(config.tasks)} tasks -> {run.dataset}")
@@ -342,12 +374,14 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
         collect_config = replace(collect_config, point_cloud=points)
     collect(collect_config, command=f"eril reproduce --out {run.root}")
     timings["collect_s"] = time.perf_counter() - t0
+    clock.add("collect_s", timings["collect_s"])
 
     t0 = time.perf_counter()
     log("[2/5] HDBSCAN filtering")
     if not (run.dataset / "meta" / "filter.json").exists():
         filter_dataset(run.dataset)
     timings["filter_s"] = time.perf_counter() - t0
+    clock.add("filter_s", timings["filter_s"])
 
     t0 = time.perf_counter()
     n_models = sum(len(v.seeds) for v in variants(config).values())
@@ -362,10 +396,13 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
         with mp.get_context("spawn").Pool(config.workers, initializer=die_with_parent) as pool:
             for task in pool.imap_unordered(train_task, jobs):
                 log(f"      trained {task}")
+                clock.lap("train_s")
     else:
         for job in jobs:
             log(f"      trained {train_task(job)}")
+            clock.lap("train_s")
     timings["train_s"] = time.perf_counter() - t0
+    clock.lap("train_s")
 
     t0 = time.perf_counter()
     plan = [p for p in evaluation_plan(config) if (p[1].policies(p[0], p[2]) / config.tasks[0]).exists()]
@@ -383,10 +420,12 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
             repeat=s,  # training seed s meets the scenes of repeat s, in every variant
         )
         episodes += n * len(config.tasks)
+        clock.lap("evaluate_s")
     timings["evaluate_s"] = time.perf_counter() - t0
     timings["evaluate_episodes"] = float(episodes)
+    clock.lap("evaluate_s")
 
     log("[5/5] report")
-    report = write_report(config, run.root, timings)
+    report = write_report(config, run.root, {**timings, "all_invocations": clock.totals()})
     log(f"report in {report}")
     return report

@@ -103,6 +103,10 @@ def test_reproduce_end_to_end(tmp_path):
     unit_mtime = unit.stat().st_mtime
     reproduce(config, log=lambda *_: None)
     assert stamp.stat().st_mtime == mtime and unit.stat().st_mtime == unit_mtime
+    # wall time per stage, summed over both invocations
+    timings = json.loads((run.root / "timings.json").read_text())
+    assert timings["invocations"] == 2 and {"collect_s", "train_s", "evaluate_s"} <= set(timings["totals"])
+    assert "All 2 invocation(s)" in (report / "README.md").read_text()
 
     # the quick run's report is labelled a smoke test and claims no reduction
     quick = write_report(replace(config, quick=True), run.root, {})

@@ -533,13 +533,23 @@ def measures_section(ctx: ReportContext) -> str:
 
 
 def run_section(ctx: ReportContext, timings: dict) -> str:
-    lines = [f"- {k}: {v:.1f} s" for k, v in timings.items() if k.endswith("_s")]
+    lines = ["This invocation:"] + [f"- {k}: {v:.1f} s" for k, v in timings.items() if k.endswith("_s")]
     if timings.get("evaluate_s") and timings.get("evaluate_episodes"):
         rate = 60 * timings["evaluate_episodes"] / timings["evaluate_s"]
         lines.append(
             f"- evaluation: {timings['evaluate_episodes']:.0f} episodes, {rate:.0f} episodes/min "
             "(episodes read back on a resume included)"
         )
+    total = timings.get("all_invocations")
+    if total:
+        stages = {k: v for k, v in total.items() if k.endswith("_s")}
+        lines += [
+            "",
+            f"All {total['invocations']} invocation(s) of this run, resumes included (`timings.json`; a killed "
+            "invocation loses the task it was working on): "
+            + ", ".join(f"{k} {v / 60:.1f} min" for k, v in stages.items())
+            + f"; total {sum(stages.values()) / 3600:.2f} h",
+        ]
     return (
         "## Run\n\n"
         + "\n".join(lines)
