@@ -94,9 +94,9 @@ def agreement_section(frame: pd.DataFrame, out: str | Path | None = None, title_
     names = available_measures(frame)
     if len(names) < 2:
         return (
-            "## Energy measures\n\nThe dataset's key actions carry only the paper's work (collected before eril "
-            "labelled other measures), so their agreement cannot be shown: re-collect it for that. The rollouts "
-            "below meter every measure.\n"
+            "## Energy measures\n\nThe dataset labels only the paper's work on its key actions (collected before "
+            "eril labelled other measures): re-collect it to show how the measures agree. Rollouts meter every "
+            "measure whatever the dataset.\n"
         )
     table = measure_agreement(frame)
     others = [n for n in names if n != measures.DEFAULT_MEASURE]
