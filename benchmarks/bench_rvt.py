@@ -8,6 +8,9 @@ of the default configuration and a predictor trained for a few epochs on the tas
 not depend on the weights). Inference is timed for the network alone and for a whole key action
 as a rollout sees it (the environment rendering and fusing the four cameras, then the network).
 Prints one table; the figures depend on the machine and its load (say which when you quote them).
+Measured on the idle 2-core machine (close_jar, batch 32): 60.5 training samples/s on one
+thread, 61.3 on two; fine-tuning step 0.53 s without and 0.54 s with the energy term (1.03x);
+network 11.6 ms and cameras + fusion 53 ms per key action.
 """
 
 from __future__ import annotations
