@@ -17,3 +17,33 @@ def quat_xyzw_to_matrix(q: torch.Tensor) -> torch.Tensor:
         ],
         dim=-1,
     ).reshape(*q.shape[:-1], 3, 3)  # fmt: skip
+
+
+def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product of xyzw quaternions (..., 4)."""
+    ax, ay, az, aw = a.unbind(-1)
+    bx, by, bz, bw = b.unbind(-1)
+    return torch.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        dim=-1,
+    )
+
+
+def axis_quat(angle: torch.Tensor, axis: int) -> torch.Tensor:
+    """xyzw quaternion of a rotation by ``angle`` [rad] about world axis ``axis`` (0 x, 1 y, 2 z)."""
+    zero = torch.zeros_like(angle)
+    parts = [zero, zero, zero]
+    parts[axis] = torch.sin(angle / 2)
+    return torch.stack([*parts, torch.cos(angle / 2)], dim=-1)
+
+
+def euler_xyz_to_quat(angles: torch.Tensor) -> torch.Tensor:
+    """(..., 3) extrinsic x-y-z Euler angles [rad] (scipy "xyz") -> xyzw quaternion, w >= 0."""
+    qx, qy, qz = (axis_quat(angles[..., i], i) for i in range(3))
+    q = quat_multiply(qz, quat_multiply(qy, qx))
+    return torch.where(q[..., 3:4] < 0, -q, q)

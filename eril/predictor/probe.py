@@ -31,6 +31,7 @@ import torch
 
 from eril import measures
 from eril.errors import ErilError
+from eril.geometry import quat_multiply
 from eril.predictor.model import EnergyPredictor
 from eril.predictor.train import PredictorConfig, split_episodes
 
@@ -50,20 +51,6 @@ class ProbeConfig:
             raise ErilError("probe: states and random_directions must be >= 0 and tie_J >= 0")
 
 
-def _quat_mul_xyzw(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    ax, ay, az, aw = a.unbind(-1)
-    bx, by, bz, bw = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        dim=-1,
-    )
-
-
 def _rotvec_quat_xyzw(r: torch.Tensor) -> torch.Tensor:
     angle = r.norm(dim=-1, keepdim=True)
     axis = r / angle.clamp_min(1e-12)
@@ -73,7 +60,7 @@ def _rotvec_quat_xyzw(r: torch.Tensor) -> torch.Tensor:
 def step_action(action: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
     """Move 9-D actions by 6-D unit directions: 2 cm of position and 10 deg of rotation at full length."""
     position = action[..., 0:3] + POSITION_STEP_M * direction[..., 0:3]
-    rotation = _quat_mul_xyzw(_rotvec_quat_xyzw(ROTATION_STEP_RAD * direction[..., 3:6]), action[..., 3:7])
+    rotation = quat_multiply(_rotvec_quat_xyzw(ROTATION_STEP_RAD * direction[..., 3:6]), action[..., 3:7])
     return torch.cat([position, rotation, action[..., 7:9]], dim=-1)
 
 

@@ -9,8 +9,9 @@ from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
 from eril.finetune.energy import energy_loss
 from eril.finetune.finetune import FinetuneConfig, finetune_policy
+from eril.geometry import euler_xyz_to_quat
 from eril.policy.data import attach_clouds, expert_rows, policy_batch
-from eril.policy.rvt.modeling_rvt import euler_xyz_to_quat, instruction_words
+from eril.policy.rvt.modeling_rvt import instruction_words
 from eril.policy.rvt.render import decode_position, render_views, target_heatmaps, view_coordinates
 from eril.policy.train import BCConfig, policy_config_for, train_policy
 from eril.predictor.train import PredictorConfig, task_rows, train_predictor

@@ -51,6 +51,7 @@ import torch.nn.functional as F
 from scipy.spatial.transform import Rotation
 from torch import nn
 
+from eril.geometry import axis_quat, euler_xyz_to_quat, quat_multiply
 from eril.policy.base import KeyframePolicy, PolicyOutput
 from eril.policy.rvt.configuration_rvt import RVTConfig
 from eril.policy.rvt.render import (
@@ -65,35 +66,6 @@ def instruction_words(text: str, vocabulary: int) -> list[int]:
     """Hashed word ids of an instruction (sha256, stable across processes and machines)."""
     words = re.findall(r"[a-z0-9]+", text.lower())
     return [int.from_bytes(hashlib.sha256(w.encode()).digest()[:4], "little") % vocabulary for w in words]
-
-
-def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Hamilton product of xyzw quaternions (..., 4)."""
-    ax, ay, az, aw = a.unbind(-1)
-    bx, by, bz, bw = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        dim=-1,
-    )
-
-
-def _axis_quat(angle: torch.Tensor, axis: int) -> torch.Tensor:
-    zero = torch.zeros_like(angle)
-    parts = [zero, zero, zero]
-    parts[axis] = torch.sin(angle / 2)
-    return torch.stack([*parts, torch.cos(angle / 2)], dim=-1)
-
-
-def euler_xyz_to_quat(angles: torch.Tensor) -> torch.Tensor:
-    """(..., 3) extrinsic x-y-z Euler angles [rad] (scipy "xyz") -> xyzw quaternion, w >= 0."""
-    qx, qy, qz = (_axis_quat(angles[..., i], i) for i in range(3))
-    q = quat_multiply(qz, quat_multiply(qy, qx))
-    return torch.where(q[..., 3:4] < 0, -q, q)
 
 
 class _Block(nn.Module):
@@ -248,7 +220,7 @@ class RVTPolicy(KeyframePolicy):
         # Back from the augmented cube to the world: undo the shift, then the yaw.
         position = self.from_cube(self._rotate_z(centre + fine / zoom - shift, -yaw))
         quaternion = euler_xyz_to_quat(self._circular_angles(rotation_logits))
-        quaternion = quat_multiply(self._yaw_quat(-yaw), quaternion)
+        quaternion = quat_multiply(axis_quat(-yaw, 2), quaternion)
         return PolicyOutput(
             position=position,
             quaternion=quaternion,
@@ -268,10 +240,6 @@ class RVTPolicy(KeyframePolicy):
     def _augmented_target(self, action: torch.Tensor, yaw: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
         """The expert's target position in the (augmented) stage-1 cube."""
         return self._rotate_z(self.to_cube(action[:, :3].float()), yaw) + shift
-
-    @staticmethod
-    def _yaw_quat(yaw: torch.Tensor) -> torch.Tensor:
-        return torch.stack([torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2), torch.cos(yaw / 2)], -1)
 
     def _bin_centres(self) -> torch.Tensor:
         n = self.config.rotation_bins
@@ -295,7 +263,7 @@ class RVTPolicy(KeyframePolicy):
         cube = extras["centre"] + voxel / self.config.zoom
         position = self.from_cube(self._rotate_z(cube - extras["shift"], -extras["yaw"]))
         angles = self._bin_centres()[extras["rotation_logits"].argmax(-1)]
-        quaternion = quat_multiply(self._yaw_quat(-extras["yaw"]), euler_xyz_to_quat(angles))
+        quaternion = quat_multiply(axis_quat(-extras["yaw"], 2), euler_xyz_to_quat(angles))
         return position, quaternion
 
     # ------------------------------------------------------------------ loss
@@ -313,7 +281,7 @@ class RVTPolicy(KeyframePolicy):
             heat = target_heatmaps(cube, config.image_size, config.heatmap_sigma_px)
             translation = translation - (heat * log_probs).sum(dim=(-2, -1)).mean()
         # Rotation bins of the target in the augmented frame.
-        quat = quat_multiply(self._yaw_quat(yaw), target[:, 3:7] / target[:, 3:7].norm(dim=-1, keepdim=True))
+        quat = quat_multiply(axis_quat(yaw, 2), target[:, 3:7] / target[:, 3:7].norm(dim=-1, keepdim=True))
         with warnings.catch_warnings():
             # Side grasps (pitch +-90 deg) are Euler's gimbal lock: scipy sets the third angle to 0,
             # one consistent choice for the same orientation, as RVT-2's bins make it too.
