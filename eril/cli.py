@@ -149,6 +149,21 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_headroom(args: argparse.Namespace) -> int:
+    from eril.data.dataset import load_key_actions
+    from eril.data.headroom import headroom_markdown, headroom_table
+    from eril.tasks.registry import parse_task_list
+
+    rows = load_key_actions(args.dataset, parse_task_list(args.tasks) if args.tasks else None)
+    text = headroom_markdown(headroom_table(rows))
+    print(text)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+        print(f"written to {args.out}")
+    return 0
+
+
 def _cmd_train_predictor(args: argparse.Namespace) -> int:
     from eril.predictor.run import train_predictors
     from eril.predictor.train import PredictorConfig
@@ -462,6 +477,14 @@ def build_parser() -> argparse.ArgumentParser:
     insp.add_argument("dataset")
     _add_measure(insp, "of the per-key-action columns")
     insp.set_defaults(func=_cmd_inspect)
+    head = sub.add_parser(
+        "headroom",
+        help="how much episode work moving actions by 1-5 cm / 5-15 deg could save (needs --counterfactuals data)",
+    )
+    head.add_argument("dataset")
+    head.add_argument("--tasks", default=None)
+    head.add_argument("--out", default=None, help="also write the tables to this Markdown file")
+    head.set_defaults(func=_cmd_headroom)
     exp = sub.add_parser("export", help="write a dataset in another format: LeRobot v3.0, one dataset per task")
     exp.add_argument("dataset")
     exp.add_argument("--format", default="lerobot", help="output format (lerobot: LeRobotDataset v3.0)")

@@ -40,6 +40,16 @@ def cloud_dataset(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="session")
+def counterfactual_dataset(tmp_path_factory):
+    """A real turn_tap dataset of 8 episodes with 4 counterfactual executions per key action."""
+    from eril.data.collect import CollectConfig, collect
+
+    out = tmp_path_factory.mktemp("cf") / "turn"
+    collect(CollectConfig(tasks=["turn_tap"], demos=8, out=str(out), seed=2, counterfactuals=4), command="test")
+    return out
+
+
 @pytest.fixture
 def one_line_error(capsys):
     """Reads the command's one error line (progress bars aside) and checks there is no traceback."""

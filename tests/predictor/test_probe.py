@@ -47,15 +47,6 @@ def test_descent_direction_follows_a_known_gradient():
     assert torch.allclose(d, torch.tensor([[-1.0, 0, 0, 0, 0, 0]]), atol=1e-6)
 
 
-@pytest.fixture(scope="module")
-def counterfactual_dataset(tmp_path_factory):
-    from eril.data.collect import CollectConfig, collect
-
-    out = tmp_path_factory.mktemp("cf") / "turn"
-    collect(CollectConfig(tasks=["turn_tap"], demos=8, out=str(out), seed=2, counterfactuals=4), command="test")
-    return out
-
-
 def test_probe_metrics_on_a_real_counterfactual_dataset(counterfactual_dataset):
     from eril.data.dataset import load_key_actions
     from eril.predictor.train import PredictorConfig, task_rows, train_predictor
