@@ -282,3 +282,27 @@ def test_select_keeps_the_candidate_that_solves_more_validation_scenes(trained, 
     scenes = {r["seed"] for r in evaluate(tmp_path / "b", [TASK], 3)["per_episode"]}
     validation = json.loads((tmp_path / "sel" / "validation" / "candidate_1" / "eval_info.json").read_text())
     assert not scenes & {r["seed"] for r in validation["per_episode"]}
+
+
+def test_radial_frames_turn_a_round_body_to_its_bearing_from_the_robot_base():
+    from eril.data.schema import STATE_DIM
+    from eril.policy.object_frame.modeling_object_frame import ROBOT_BASE_XY, quat_wxyz_yaw
+
+    names = [f"lid.{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+    config = make_config(
+        "object_frame", task="t", num_variations=1, task_state_names=names, symmetries={"lid": 0.0}, radial_frames=True
+    )
+    policy = make_policy(config)
+    assert "lid@radial-yaw(mod 0 deg)" in policy.frame_names
+    assert "lid@radial-yaw(mod 0 deg)" not in make_policy(dataclasses.replace(config, radial_frames=False)).frame_names
+    # Two lids, each turned by a yaw of its own, which a round body's frame must ignore.
+    lid = torch.tensor([[0.3, 0.4, 0.8, np.cos(0.35), 0, 0, np.sin(0.35)], [-0.1, -0.2, 0.8, 0, 0, 0, 1.0]]).float()
+    robot = torch.zeros(2, STATE_DIM)
+    robot[:, 17:21] = torch.tensor([0.0, 0.0, 0.0, 1.0])  # TCP quaternion (xyzw)
+    origins, rotations = policy._frames({"robot_state": robot, "task_state": lid})
+    f = policy.frame_names.index("lid@radial-yaw(mod 0 deg)")
+    assert torch.allclose(origins[:, f], lid[:, 0:3])
+    yaw = torch.atan2(rotations[:, f, 1, 0], rotations[:, f, 0, 0])
+    bearing = torch.atan2(lid[:, 1] - ROBOT_BASE_XY[1], lid[:, 0] - ROBOT_BASE_XY[0])
+    assert torch.allclose(yaw, bearing, atol=1e-6)
+    assert quat_wxyz_yaw(lid[:, 3:7]).abs().max() > 0.5  # the bodies' own yaws differ from it

@@ -22,6 +22,11 @@ class ObjectFrameConfig(PolicyConfig):
     # Yaw symmetry of a body (rad) -> its frame is also offered canonicalised (the equivalent yaw
     # nearest the TCP's and the task root's): pi / 2 for a cube, 0 for a body of revolution.
     symmetries: dict[str, float] = field(default_factory=dict)
+    # Also offer every symmetric body's frame turned to the equivalent yaw nearest its bearing
+    # from the robot base (a round lid: the yaw that points at the base). A demo that grasps "along
+    # the arm's reach" then holds a constant yaw in it, which neither the TCP's yaw nor the task
+    # root's gives.
+    radial_frames: bool = False
     residual_bound: float = 0.5  # the scene's correction stays within this (offset units: 5 cm; 6-D rotation)
     residual_penalty: float = 1.0  # L1 weight on the scene-dependent part of the offsets (units: 0.1 m)
     position_scale: float = 0.01  # m: a position error this large costs 1

@@ -52,9 +52,11 @@ from torch import nn
 from eril.geometry import quat_xyzw_to_matrix
 from eril.policy.base import KeyframePolicy, PolicyOutput, rotation_weight
 from eril.policy.object_frame.configuration_object_frame import ObjectFrameConfig
+from eril.sim.scene import ROBOT_BASE_POS
 
 POSE = ("x", "y", "z", "qw", "qx", "qy", "qz")
 TWO_PI = 2 * math.pi
+ROBOT_BASE_XY = (float(ROBOT_BASE_POS[0]), float(ROBOT_BASE_POS[1]))  # m, world frame
 
 
 def parse_entities(names: list[str]) -> tuple[dict[str, list[int]], dict[str, list[int]], list[int]]:
@@ -158,6 +160,8 @@ class ObjectFramePolicy(KeyframePolicy):
                 frames.append(("pose", i, "tcp", float(symmetry), False))
                 if self.root >= 0 and i != self.root:
                     frames.append(("pose", i, "root", float(symmetry), False))
+                if config.radial_frames:
+                    frames.append(("pose", i, "radial", float(symmetry), False))
             elif i != self.root:
                 frames.append(("pose", i, "", 0.0, True))
         for i in range(len(self.point_names)):
@@ -254,6 +258,10 @@ class ObjectFramePolicy(KeyframePolicy):
                 origins.append(body_pos[:, i])
                 if full:
                     rotations.append(quat_xyzw_to_matrix(body_quat_xyzw[:, i]))
+                elif reference == "radial":
+                    # The body's bearing from the robot base [rad] (yaw that points from the base at it).
+                    bearing = torch.atan2(body_pos[:, i, 1] - ROBOT_BASE_XY[1], body_pos[:, i, 0] - ROBOT_BASE_XY[0])
+                    rotations.append(yaw_matrix(near_yaw(body_yaw[:, i], bearing, symmetry)))
                 elif reference:
                     ref = tcp_yaw if reference == "tcp" else root_yaw
                     rotations.append(yaw_matrix(near_yaw(body_yaw[:, i], ref, symmetry)))
