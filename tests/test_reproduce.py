@@ -69,8 +69,10 @@ def test_reproduce_end_to_end(tmp_path):
         "lambda_sensitivity",
         "internal_features",
         "data_efficiency",
+        "headroom",
     ):
         assert (report / f"{name}.md").exists() and (report / f"{name}.tex").exists(), name
+    assert "| push_buttons | position " in (report / "headroom_detail.md").read_text()
     assert (report / "lambda_sensitivity.png").stat().st_size > 1000
     assert (report / "data_efficiency.png").stat().st_size > 1000
     readme = (report / "README.md").read_text()
@@ -79,6 +81,7 @@ def test_reproduce_end_to_end(tmp_path):
     assert set(summary["table2"]) >= {"baseline", "control", "ours", "paired_vs_baseline", "paired_vs_control"}
     assert set(summary["data_efficiency"]) == {"4", "8"}
     assert set(summary["formulations"]) == set(config.formulations)
+    assert summary["headroom_free_space_pct"]  # measured from the run's counterfactual rows
 
     run = RunLayout(config.out)
     for name, variant in variants(config).items():

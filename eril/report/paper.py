@@ -13,6 +13,8 @@ One function per table; each returns its Markdown section and writes ``<name>.md
   paper's 4 hardest / 4 easiest by filtered MAE.
 - Lambda sensitivity (table + success-vs-work plot), the internal-features ablation.
 - Data efficiency: the baseline's success against demos per task, with intervals (plot).
+- Headroom: the share of episode work that moving actions by 1-5 cm could save, from the
+  dataset's counterfactual executions (:mod:`eril.data.headroom`).
 - Energy measures: how the measures of :mod:`eril.measures` rank the dataset's key actions
   against the paper's work (Spearman, per task; :mod:`eril.report.measures`).
 
@@ -532,6 +534,63 @@ def measures_section(ctx: ReportContext) -> str:
     return text
 
 
+def headroom_section(ctx: ReportContext) -> str:
+    """What small action changes could save at all, from the dataset's counterfactual executions
+    (:mod:`eril.data.headroom`): the ceiling next to which the formulations' savings stand."""
+    from eril.data.dataset import load_key_actions
+    from eril.data.headroom import headroom_markdown, headroom_table
+    from eril.data.schema import DatasetError
+
+    title = f"## {ctx.title('Headroom: what moving actions by 1-5 cm could save')}\n\n"
+    try:
+        frame = load_key_actions(ctx.run.dataset, ctx.tasks)
+        table = headroom_table(frame)
+    except DatasetError:
+        return title + "not measured: the dataset has no counterfactual executions (collect with counterfactuals).\n"
+    (ctx.report / "headroom_detail.md").write_text(headroom_markdown(table))
+    position = table[table["kind"] == "position"]
+    sizes = sorted(position["size"].unique())
+    rows = []
+    for task in ctx.tasks:
+        mine = position[position["task"] == task].set_index("size")
+        if mine.empty:
+            continue
+        rows.append(
+            [paper_name(task), float(mine["free_space"].iloc[0])]
+            + [float(mine.loc[r, "sampled_free"]) if r in mine.index else None for r in sizes]
+            + [float(mine.loc[r, "first_order_free"]) if r in mine.index else None for r in sizes]
+        )
+    mean = position.groupby("size")[["sampled_free", "first_order_free"]].mean()
+    rows.append(
+        [f"mean of {len(rows)}", float(np.mean([r[1] for r in rows]))]
+        + [float(mean.loc[r, "sampled_free"]) for r in sizes]
+        + [float(mean.loc[r, "first_order_free"]) for r in sizes]
+    )
+    ctx.summary["headroom_free_space_pct"] = {
+        f"{r:g}cm": dict(sampled=float(mean.loc[r, "sampled_free"]), first_order=float(mean.loc[r, "first_order_free"]))
+        for r in sizes
+    }
+    md = _write(
+        ctx,
+        "headroom",
+        "Headroom: what moving actions by 1-5 cm could save",
+        ["Task", "free-space share of work [%]"]
+        + [f"best sampled, {r:g} cm [%]" for r in sizes]
+        + [f"first order, {r:g} cm [%]" for r in sizes],
+        rows,
+        "Share of episode work that moving each free-space key action (the expert checks collisions) by "
+        "r could save, from the counterfactual executions of the demos: the best executed perturbation "
+        "(a saving that exists) and 2 mean |dW| (the steepest direction's saving if work were linear in "
+        "the move). Rotations and contact key actions: headroom_detail.md.",
+        "tab:headroom",
+        1,
+    )
+    return md + (
+        "\nA regulariser that keeps each action within r of the demonstration cannot save much more than "
+        "these shares (a moved key action also changes where the next one starts, which is not counted).\n"
+    )
+
+
 def run_section(ctx: ReportContext, timings: dict) -> str:
     lines = ["This invocation:"] + [f"- {k}: {v:.1f} s" for k, v in timings.items() if k.endswith("_s")]
     if timings.get("evaluate_s") and timings.get("evaluate_episodes"):
@@ -575,6 +634,7 @@ def write_report(config, root: Path, timings: dict) -> Path:
         internal_table(ctx),
         data_efficiency_section(ctx),
         measures_section(ctx),
+        headroom_section(ctx),
         run_section(ctx, timings),
     ]
     shutil.copy(run.config, report / "reproduce_config.json")
