@@ -87,3 +87,13 @@ def test_headroom_of_a_real_counterfactual_dataset(counterfactual_dataset):
     assert (table["sampled_free"] <= table["sampled_all"] + 1e-9).all()
     # Real executions change work: some perturbation of some key action costs or saves work.
     assert (table["first_order_all"] > 0).any()
+
+
+def test_headroom_cli_prints_and_writes_the_tables(counterfactual_dataset, tmp_path, capsys):
+    from eril.cli import main
+
+    out = tmp_path / "headroom.md"
+    assert main(["headroom", str(counterfactual_dataset), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| turn_tap | position " in printed and "Mean over 1 tasks" in printed
+    assert out.read_text() in printed
