@@ -9,12 +9,15 @@ OUT/
   dataset/                                   the work-labelled demos (eril collect)
   predictors/<kind>/<task>/                  kind: filtered | unfiltered | internal
   policies/<variant>/seed_<s>/<task>/        one checkpoint per variant, training seed, task
+  selection/<task>.json                      which behaviour-cloning seed became the baseline
   eval/<variant>/seed_<s>/eval_info.json     evaluation of that training seed (eril evaluate)
   data_efficiency/demos_<n>/seed_<s>/...     policies/ and eval/ of the baseline on n demos
   report/
 ```
 
-Variant names: ``baseline`` (behaviour cloning, not fine-tuned); ``lambda_<lam:g>`` (the
+Variant names: ``baseline`` (behaviour cloning, not fine-tuned: where the run selects, the
+best of the ``baseline_candidate`` seeds by validation rollouts, the same policy under every
+seed); ``baseline_candidate`` (behaviour cloning, one per training seed, before selection); ``lambda_<lam:g>`` (the
 paper's fixed-lambda fine-tuning; ``lambda_0`` is fine-tuning without the energy term);
 ``lambda_<lam:g>_<formulation>`` for the other fine-tuning formulations;
 ``lambda_<lam:g>_unfiltered`` / ``lambda_<lam:g>_internal`` for fine-tuning against the
@@ -27,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 BASELINE = "baseline"
+CANDIDATE = "baseline_candidate"  # behaviour-cloning seeds the baseline is selected from
 FIXED = "fixed"  # the paper's formulation: fixed lambda, normalised by the whole label range
 FORMULATIONS = ("fixed", "per_waypoint", "projected", "constrained")
 PREDICTOR_KINDS = ("filtered", "unfiltered", "internal")
@@ -97,6 +101,10 @@ class RunLayout:
 
     def policy(self, variant: str, seed: int, task: str) -> Path:
         return self.policies(variant, seed) / task
+
+    def selection(self, task: str) -> Path:
+        """``selection/<task>.json``: the candidates' validation success and the one chosen."""
+        return self.root / "selection" / f"{task}.json"
 
     def evaluation(self, variant: str, seed: int) -> Path:
         """``eval/<variant>/seed_<s>``: the ``eril evaluate --out`` of that training seed."""

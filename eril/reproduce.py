@@ -18,6 +18,16 @@ meet different scenes (more distinct scenes per task for the same number of roll
 lambda sweep and the ablations (one training seed, fewer episodes) use the first episodes of
 seed 0's scenes, so they are paired with seed 0 of the main variants.
 
+The baseline is selected, as a user would deploy one: behaviour cloning with ``train_seeds``
+seeds per task, each seed rolled out on ``select_episodes`` = 20 validation scenes (seeds no
+evaluation uses), the best kept (``selection/<task>.json``). Training seeds of one configuration
+differ by up to 80 points on a task (full run, seed 1: light_bulb_in 3 / 82 / 9 %); measured
+on 100 scenes per task, best of 3 by 20 rollouts 88.0 % [86.0, 89.7] against seed 0's 81.8 %,
+paired +6.2 points [+4.4, +7.9], at 720 rollouts' cost (about 4 min). Every variant's seed s is
+fine-tuned from the selected baseline with fine-tuning seed s, so the fine-tuned variants'
+intervals hold fine-tuning noise and the comparison is against the policy one would actually
+regularise (the paper fine-tunes one pretrained RVT-2).
+
 The main comparisons (baseline, lambda = 0, the main lambda with each fine-tuning
 formulation) have ``train_seeds`` = 3 seeds x ``eval_episodes`` = 34 episodes = 102 episodes
 per task and variant. The 95 % half-width of the 12-task average success from evaluation
@@ -69,6 +79,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import shutil
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -117,6 +128,12 @@ class ReproduceConfig:
     counterfactuals: int = 4  # perturbed executions per demo key action (if collection has them)
     data_efficiency: list[int] = field(default_factory=lambda: [10, 25, 50, 100])  # demos per task
     data_efficiency_episodes: int = 20
+    # The baseline is the best of the train_seeds behaviour-cloning seeds per task, by success on
+    # this many validation scenes per candidate (eril.policy.selection; scenes no evaluation
+    # uses); every variant's seed s is then fine-tuned from it with fine-tuning seed s. 0 (or a
+    # single training seed, or a multi-task policy): no selection, seed s of every variant is
+    # fine-tuned from behaviour-cloning seed s.
+    select_episodes: int = 20
     workers: int = 2
     seed: int = 0
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
@@ -127,6 +144,8 @@ class ReproduceConfig:
         for name in ("demos", "eval_episodes", "train_seeds", "side_episodes", "workers"):
             if getattr(self, name) < 1:
                 raise ErilError(f"reproduce: {name} must be at least 1, got {getattr(self, name)}")
+        if self.select_episodes < 0:
+            raise ErilError(f"reproduce: select_episodes must be 0 (no selection) or more, got {self.select_episodes}")
         unknown = [f for f in self.formulations if f not in layout.FORMULATIONS]
         if unknown:
             raise ErilError(f"reproduce: unknown formulations {unknown}; known: {list(layout.FORMULATIONS)}")
@@ -220,6 +239,57 @@ def finetune_config(config: ReproduceConfig, variant: Variant, train_seed: int) 
     return fconf if variant.formulation == layout.FIXED else None
 
 
+def selects_baseline(config: ReproduceConfig) -> bool:
+    """Whether the baseline is selected from several behaviour-cloning seeds (``select_episodes``)."""
+    multitask = config_class(config.bc_config(0).policy).multitask
+    return config.select_episodes > 0 and config.train_seeds > 1 and not multitask
+
+
+def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
+    """Copy the candidate seed that solves most validation scenes to ``baseline`` under every seed.
+
+    Validation scenes: :data:`eril.policy.selection.VALIDATION_SEED_OFFSET` (never an evaluation's
+    or a demo's). Ties go to the earlier seed. Deterministic (rollouts are), so a rerun after a
+    kill chooses the same seed; ``selection/<task>.json`` records it. Returns the chosen seed.
+    """
+    from eril.evaluate.rollout import checkpoint_digest
+    from eril.policy.selection import validation_success
+
+    seeds = range(config.train_seeds)
+    digests = [checkpoint_digest(run.policy(layout.CANDIDATE, s, task)) for s in seeds]
+    record_path = run.selection(task)
+    record = json.loads(record_path.read_text()) if record_path.exists() else None
+    if not (record and record.get("candidate_sha256") == digests and record.get("episodes") == config.select_episodes):
+        success = []
+        for s in seeds:
+            policy, _ = load_policy(run.policy(layout.CANDIDATE, s, task))
+            success.append(validation_success(policy, task, config.select_episodes, seed=config.seed))
+        chosen = max(seeds, key=lambda s: (success[s], -s))
+        record = {
+            "task": task,
+            "episodes": config.select_episodes,
+            "validation_success": success,
+            "chosen_seed": chosen,
+            "candidate_sha256": digests,
+        }
+        record_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = record_path.with_name(record_path.name + ".tmp")
+        tmp.write_text(json.dumps(record, indent=2))
+        tmp.replace(record_path)
+    chosen = int(record["chosen_seed"])
+    source = run.policy(layout.CANDIDATE, chosen, task)
+    for s in seeds:
+        target = run.policy(layout.BASELINE, s, task)
+        if target.exists() and checkpoint_digest(target) == digests[chosen]:
+            continue
+        tmp = target.with_name(target.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(source, tmp)
+        shutil.rmtree(target, ignore_errors=True)
+        tmp.rename(target)
+    return chosen
+
+
 def data_efficiency_points(config: ReproduceConfig) -> list[int]:
     """Demos per task of the data-efficiency plot that this run's dataset can serve."""
     return sorted({n for n in config.data_efficiency if 0 < n <= config.demos})
@@ -241,10 +311,14 @@ def train_task(job: tuple[ReproduceConfig, str]) -> str:
         train_task_predictor(rows, [task], run.predictor(kind, task), pconf, f"{task} ({kind})")
     # 2. the pretrained baselines: behaviour cloning, one per training seed (a multi-task policy's
     # are trained before the per-task jobs, by train_multitask_baselines)
+    # (selected: the seeds are candidates, and the best by validation rollouts is the baseline)
     multitask = config_class(config.bc_config(0).policy).multitask
+    trained_as = layout.CANDIDATE if selects_baseline(config) else layout.BASELINE
     for s in range(config.train_seeds if not multitask else 0):
-        directory = run.policy(layout.BASELINE, s, task)
+        directory = run.policy(trained_as, s, task)
         train_task_policy(frame, info["tasks"][task], task, directory, config.bc_config(s), dataset=run.dataset)
+    if selects_baseline(config):
+        select_baseline(config, run, task)
     # 3. the internal-features predictor: inputs extended with baseline seed 0's hidden features
     internal = _train_internal_predictor(config, run, rows, task)
     # 4. fine-tuned variants
@@ -317,6 +391,9 @@ def evaluation_plan(config: ReproduceConfig) -> list[tuple[str, RunLayout, int, 
     for n in data_efficiency_points(config):
         if n < config.demos:
             plan.append((layout.BASELINE, run.data_efficiency(n), 0, config.data_efficiency_episodes))
+        elif selects_baseline(config):
+            # The curve's point at every demo is behaviour-cloning seed 0 too, not the best of several.
+            plan.append((layout.CANDIDATE, run, 0, config.data_efficiency_episodes))
     return plan
 
 

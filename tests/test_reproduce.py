@@ -55,6 +55,7 @@ def test_reproduce_end_to_end(tmp_path):
         counterfactuals=1,  # as the quick and full runs collect them
         data_efficiency=[4, 8],
         data_efficiency_episodes=2,
+        select_episodes=2,
         workers=1,
         predictor=PredictorConfig(max_epochs=60, patience=60),
         bc=BCConfig(max_epochs=60, patience=60),
@@ -97,7 +98,15 @@ def test_reproduce_end_to_end(tmp_path):
     assert scenes[("baseline", 1)] == scenes[("lambda_10", 1)] == scenes[("lambda_0", 1)]
     assert scenes[("baseline", 0)] == scenes[("lambda_10_unfiltered", 0)]
     assert not set(scenes[("baseline", 0)]) & set(scenes[("baseline", 1)])
-    assert len(evaluation_plan(config)) == sum(len(v.seeds) for v in variants(config).values()) + 1  # + 4 demos
+    # + the baseline on 4 demos and behaviour-cloning seed 0 on all 8 (the data-efficiency curve)
+    assert len(evaluation_plan(config)) == sum(len(v.seeds) for v in variants(config).values()) + 2
+    # the baseline: the best behaviour-cloning seed by validation rollouts, the same policy under every seed
+    selection = json.loads(run.selection("push_buttons").read_text())
+    assert len(selection["validation_success"]) == 2 and selection["episodes"] == 2
+    chosen = run.policy("baseline_candidate", selection["chosen_seed"], "push_buttons") / "model.safetensors"
+    for s in (0, 1):
+        assert (run.policy("baseline", s, "push_buttons") / "model.safetensors").read_bytes() == chosen.read_bytes()
+    assert "Baseline selection" in readme and summary["selection"] == {"push_buttons": selection["chosen_seed"]}
 
     # resuming does not redo finished work
     stamp = run.policy("baseline", 0, "push_buttons") / "model.safetensors"

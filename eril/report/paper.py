@@ -4,6 +4,7 @@ One function per table; each returns its Markdown section and writes ``<name>.md
 ``<name>.tex`` into the report directory.
 
 - Table 1: predictor accuracy (MAE, Rel.) per task.
+- Baseline selection: each behaviour-cloning seed's validation success, and the one chosen.
 - Table 2: the main lambda against the not-fine-tuned baseline AND against the lambda = 0
   control (fine-tuning without the energy term): success with 95 % intervals; work as the
   unpaired mean over each policy's own successes and as the PAIRED difference over the
@@ -486,12 +487,14 @@ def internal_table(ctx: ReportContext) -> str:
 
 def data_efficiency_section(ctx: ReportContext) -> str:
     """Success of the baseline (training seed 0) against demos per task, with intervals."""
-    from eril.reproduce import data_efficiency_points
+    from eril.reproduce import data_efficiency_points, selects_baseline
 
     points = []
     for n in data_efficiency_points(ctx.config):
         where = ctx.run if n == ctx.config.demos else ctx.run.data_efficiency(n)
-        evals = ctx.evals(layout.BASELINE, where)[:1]  # seed 0
+        # At every demo a selected baseline is the best of several seeds: the curve takes seed 0.
+        name = layout.CANDIDATE if n == ctx.config.demos and selects_baseline(ctx.config) else layout.BASELINE
+        evals = ctx.evals(name, where)[:1]  # seed 0
         if evals:
             points.append((n, variant_figures(evals, ctx.tasks)))
     if not points:
@@ -532,6 +535,37 @@ def measures_section(ctx: ReportContext) -> str:
         lam = f"lambda = {ctx.config.main_lambda:g}"
         text += changes_section(paired_measure_changes(base, ours), "the baseline", lam)
     return text
+
+
+def selection_section(ctx: ReportContext) -> str:
+    """Which behaviour-cloning seed became the baseline of each task, and its validation success."""
+    records = {t: json.loads(ctx.run.selection(t).read_text()) for t in ctx.tasks if ctx.run.selection(t).exists()}
+    if not records:
+        return ""
+    seeds = len(next(iter(records.values()))["validation_success"])
+    rows = []
+    for task, r in records.items():
+        success = [100 * v for v in r["validation_success"]]
+        rows.append([paper_name(task), *success, f"seed {r['chosen_seed']}"])
+    episodes = next(iter(records.values()))["episodes"]
+    ctx.summary["selection"] = {t: r["chosen_seed"] for t, r in records.items()}
+    md = _write(
+        ctx,
+        "selection",
+        "Baseline selection: validation success [%] of each behaviour-cloning seed",
+        ["Task", *[f"seed {s}" for s in range(seeds)], "baseline"],
+        rows,
+        f"Each behaviour-cloning seed rolled out on {episodes} validation scenes per task (scenes no "
+        "evaluation uses); the best became the baseline that every variant is fine-tuned from.",
+        "tab:selection",
+        0,
+    )
+    return md + (
+        f"\nThe baseline is the best of {seeds} training seeds by {episodes} validation rollouts per task "
+        "(model selection, as a user would deploy it); its repeats in Table 2 are the same policy on "
+        "other scenes, and the fine-tuned variants' seeds are fine-tuning seeds. The data-efficiency "
+        "curve uses seed 0 at every point.\n"
+    )
 
 
 def headroom_section(ctx: ReportContext) -> str:
@@ -627,6 +661,7 @@ def write_report(config, root: Path, timings: dict) -> Path:
     sections = [
         header(ctx),
         table1_predictor(ctx),
+        selection_section(ctx),
         table2_main(ctx),
         formulations_table(ctx),
         table3_filtering(ctx),
