@@ -102,7 +102,7 @@ from eril.policy.run import train_task_policy
 from eril.policy.train import BCConfig
 from eril.predictor.run import train_task_predictor
 from eril.predictor.train import PredictorConfig, task_rows
-from eril.tasks.registry import TASK_NAMES
+from eril.tasks.registry import TASK_NAMES, task_class
 
 
 def _has_field(cls, name: str) -> bool:
@@ -467,7 +467,9 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
         log("      (this eril's fine-tuning has the paper's fixed formulation only: the others are skipped)")
     if config_class(config.bc_config(0).policy).multitask:
         train_multitask_baselines(config, run, log)
-    jobs = [(config, task) for task in config.tasks]
+    # Longest tasks first (more key actions per demo: more rows to train on, longer selection
+    # rollouts), so that two workers do not end with one of them alone on stack_blocks.
+    jobs = [(config, task) for task in sorted(config.tasks, key=lambda t: -task_class(t).rlbench_keyframes)]
     if config.workers > 1:
         # Workers die with this process: a killed reproduce leaves no training running on.
         with mp.get_context("spawn").Pool(config.workers, initializer=die_with_parent) as pool:
