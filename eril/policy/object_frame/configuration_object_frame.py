@@ -25,7 +25,9 @@ class ObjectFrameConfig(PolicyConfig):
     # Also offer every symmetric body's frame turned to the equivalent yaw nearest its bearing
     # from the robot base (a round lid: the yaw that points at the base). A demo that grasps "along
     # the arm's reach" then holds a constant yaw in it, which neither the TCP's yaw nor the task
-    # root's gives.
+    # root's gives. Off: measured on close_jar (100 demos, training seeds 0-2, 34 episodes each)
+    # 52.9 / 73.5 / 55.9 %, no better than without (61 % at seed 0 on another dataset): the demo
+    # leaves the radial yaw in 55 % of scenes, to clear the other jar.
     radial_frames: bool = False
     residual_bound: float = 0.5  # the scene's correction stays within this (offset units: 5 cm; 6-D rotation)
     residual_penalty: float = 1.0  # L1 weight on the scene-dependent part of the offsets (units: 0.1 m)
