@@ -93,9 +93,20 @@ def train_multitask_policies(
             save_policy(task_copy(policy, task_configs[task], rows[rows["task"] == task]), directory,
                         {**expected[task], "train": record})  # fmt: skip
 
-    policy, record = train_policy(joint, joint_config, config, lambda e, p, r: save_all(p, {"snapshot": r}, e))
+    # A killed training continues from its last saved epoch (the budget counts every run's time).
+    out.mkdir(parents=True, exist_ok=True)
+    state = out / "train_state.pt"
+    policy, record = train_policy(
+        joint,
+        joint_config,
+        config,
+        lambda e, p, r: save_all(p, {"snapshot": r}, e),
+        state_path=state,
+        state_key={"data_fingerprint": shared["data_fingerprint"], "tasks": list(tasks)},
+    )
     record = {**record, "tasks": list(tasks), "variation_offsets": offsets}
     save_all(policy, record)
+    state.unlink(missing_ok=True)
     training_curves(
         out / "curve.png", record["history"], f"{len(tasks)} tasks: behaviour cloning", record["best_epoch"]
     )

@@ -97,7 +97,10 @@ def train_task_policy(
         if config.snapshot_epochs and restarts > 1:
             raise ErilError("snapshots and restarts do not combine: snapshots are of one training")
         snapshot = save_snapshot if config.snapshot_epochs else None
-        runs = [train_policy(rows, policy_config, replace(config, seed=config.seed + RESTART_STRIDE * r), snapshot)
+        # A killed training continues from its last saved epoch (one state file per restart).
+        states = [directory.with_name(f"{directory.name}.train_state_{r}.pt") for r in range(restarts)]
+        runs = [train_policy(rows, policy_config, replace(config, seed=config.seed + RESTART_STRIDE * r), snapshot,
+                             state_path=states[r], state_key={"data_fingerprint": expected["data_fingerprint"]})
                 for r in range(restarts)]  # fmt: skip
         success = (
             [validation_success(p, task, select_episodes, config.seed) for p, _ in runs] if select_episodes else []
@@ -109,6 +112,8 @@ def train_task_policy(
         if success:
             record = {**record, "restart_validation_success": success, "chosen_restart": best}
         save_policy(policy, directory, {**expected, "train": record})
+        for state in states:
+            state.unlink(missing_ok=True)
         training_curves(directory / "curve.png", record["history"], f"{task}: behaviour cloning", record["best_epoch"])
     return json.loads((directory / "config.json").read_text())["train"]
 

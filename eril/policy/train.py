@@ -13,6 +13,7 @@ import copy
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -155,17 +156,53 @@ def _snapshot(epochs: int, policy: KeyframePolicy, stopper: EarlyStopping, histo
     on_snapshot(epochs, copy_, record)
 
 
+STATE_SAVE_EVERY_S = 60.0  # wall seconds between saves of the training state (a kill loses at most this)
+
+
+def _save_state(path: Path, state: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
+def _load_state(path: Path | None, key: dict) -> dict | None:
+    """The saved training state at ``path`` if it was made with the same ``key``; else None (and
+    a state of other inputs or settings is deleted: training starts again)."""
+    if path is None or not path.exists():
+        return None
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as error:  # noqa: BLE001 (a truncated or foreign file: start again)
+        print(f"ignoring the unreadable training state {path} ({type(error).__name__}); training from the start")
+        path.unlink()
+        return None
+    if state.get("key") != key:
+        print(f"ignoring the training state {path}: it was made from other data or settings")
+        path.unlink()
+        return None
+    return state
+
+
 def train_policy(
     rows: pd.DataFrame,
     policy_config: PolicyConfig,
     config: BCConfig,
     on_snapshot: Callable[[int, KeyframePolicy, dict], None] | None = None,
+    state_path: str | Path | None = None,
+    state_key: dict | None = None,
 ) -> tuple[KeyframePolicy, dict]:
     """Behaviour-clone one task's successful expert demos; returns the policy and its training record.
 
     ``on_snapshot(epochs, policy, record)``: called with a CPU copy of the best-so-far policy
     after each of ``config.snapshot_epochs`` (and for the ones training never reaches, with the
-    final policy)."""
+    final policy).
+
+    ``state_path``: where the training state (weights, optimiser, schedule, early stopping,
+    history, every random generator) is saved after an epoch, at most every
+    :data:`STATE_SAVE_EVERY_S` seconds; a killed training given the same path, rows, configs and
+    ``state_key`` continues from the last saved epoch and ends with the weights an uninterrupted
+    run would have (the wall-clock budget ``max_minutes`` counts the time of every run). The
+    caller deletes the file once the policy is saved."""
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     rows = expert_rows(rows)
@@ -192,8 +229,30 @@ def train_policy(
     history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "elapsed_s": []}
     stopper = EarlyStopping(policy, config.patience)
     pending = sorted(config.snapshot_epochs)
-    start_time = time.perf_counter()
-    bar = tqdm(range(config.max_epochs), desc=f"{policy_config.task}: epochs", leave=False, disable=None)
+    state_path = Path(state_path) if state_path is not None else None
+    key = {"bc_config": resume_settings(config), "policy": repr(policy_config), "samples": n, **(state_key or {})}
+    first_epoch, elapsed_before = 0, 0.0
+    saved = _load_state(state_path, key)
+    if saved is not None:
+        policy.load_state_dict(saved["policy"])
+        optimizer.load_state_dict(saved["optimizer"])
+        scheduler.load_state_dict(saved["scheduler"])
+        generator.set_state(saved["generator"])
+        torch.set_rng_state(saved["torch_rng"])
+        stopper.best, stopper.best_epoch, stopper.best_state = saved["stopper"]
+        history, pending = saved["history"], saved["pending"]
+        first_epoch = len(history["val_loss"])
+        elapsed_before = history["elapsed_s"][-1] if history["elapsed_s"] else 0.0
+        print(f"{policy_config.task}: resuming behaviour cloning after epoch {first_epoch} ({state_path})")
+    last_save = time.perf_counter()
+    start_time = time.perf_counter() - elapsed_before
+    done = saved is not None and saved.get("finished", False)
+    bar = tqdm(
+        range(first_epoch, config.max_epochs if not done else first_epoch),
+        desc=f"{policy_config.task}: epochs",
+        leave=False,
+        disable=None,
+    )
     for epoch in bar:
         policy.train()
         order = torch.randperm(n, generator=generator).to(device)
@@ -215,9 +274,26 @@ def train_policy(
         stop = stopper.step(val_loss, epoch)
         while pending and epoch + 1 >= pending[0]:
             _snapshot(pending.pop(0), policy, stopper, history, on_snapshot)
-        if stop:
-            break
-        if config.max_minutes is not None and history["elapsed_s"][-1] > 60.0 * config.max_minutes:
+        over_budget = config.max_minutes is not None and history["elapsed_s"][-1] > 60.0 * config.max_minutes
+        finished = stop or over_budget or epoch + 1 == config.max_epochs
+        if state_path is not None and (finished or time.perf_counter() - last_save >= STATE_SAVE_EVERY_S):
+            _save_state(
+                state_path,
+                {
+                    "key": key,
+                    "policy": policy.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "generator": generator.get_state(),
+                    "torch_rng": torch.get_rng_state(),
+                    "stopper": (stopper.best, stopper.best_epoch, stopper.best_state),
+                    "history": history,
+                    "pending": pending,
+                    "finished": finished,
+                },
+            )
+            last_save = time.perf_counter()
+        if finished:
             break
     stopper.restore()
     for epochs in pending:  # past the end of training: the final policy

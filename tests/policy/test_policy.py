@@ -306,3 +306,36 @@ def test_radial_frames_turn_a_round_body_to_its_bearing_from_the_robot_base():
     bearing = torch.atan2(lid[:, 1] - ROBOT_BASE_XY[1], lid[:, 0] - ROBOT_BASE_XY[0])
     assert torch.allclose(yaw, bearing, atol=1e-6)
     assert quat_wxyz_yaw(lid[:, 3:7]).abs().max() > 0.5  # the bodies' own yaws differ from it
+
+
+def test_a_killed_training_resumes_from_its_last_epoch_to_the_same_weights(rows, task_info, tmp_path, monkeypatch):
+    from eril.policy import train as train_module
+    from eril.policy.object_frame.modeling_object_frame import ObjectFramePolicy
+
+    config = BCConfig(max_epochs=6, patience=6, batch_size=16)
+    policy_config = policy_config_for(TASK, task_info, config)
+    reference, reference_record = train_policy(rows, policy_config, config)
+
+    monkeypatch.setattr(train_module, "STATE_SAVE_EVERY_S", 0.0)  # save after every epoch
+    original = ObjectFramePolicy.on_epoch_end
+
+    def killed_at_epoch_3(self, epoch, train):
+        if epoch == 3:
+            raise KeyboardInterrupt("killed")
+        return original(self, epoch, train)
+
+    state = tmp_path / "train_state.pt"
+    monkeypatch.setattr(ObjectFramePolicy, "on_epoch_end", killed_at_epoch_3)
+    with pytest.raises(KeyboardInterrupt):
+        train_policy(rows, policy_config, config, state_path=state)
+    assert state.exists()
+    monkeypatch.setattr(ObjectFramePolicy, "on_epoch_end", original)
+    resumed, record = train_policy(rows, policy_config, config, state_path=state)
+    assert record["history"]["val_loss"] == reference_record["history"]["val_loss"]
+    assert record["best_epoch"] == reference_record["best_epoch"]
+    for name, value in reference.state_dict().items():
+        assert torch.equal(value, resumed.state_dict()[name]), name
+    # a state made with other settings is not resumed: training starts again
+    other = dataclasses.replace(config, lr=5e-4)
+    _, fresh = train_policy(rows, policy_config_for(TASK, task_info, other), other, state_path=state)
+    assert len(fresh["history"]["val_loss"]) == 6
