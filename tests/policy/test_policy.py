@@ -339,3 +339,12 @@ def test_a_killed_training_resumes_from_its_last_epoch_to_the_same_weights(rows,
     other = dataclasses.replace(config, lr=5e-4)
     _, fresh = train_policy(rows, policy_config_for(TASK, task_info, other), other, state_path=state)
     assert len(fresh["history"]["val_loss"]) == 6
+
+
+def test_a_corrupt_training_state_is_ignored_and_training_starts_again(rows, task_info, tmp_path, capsys):
+    config = BCConfig(max_epochs=2, patience=2, batch_size=16)
+    state = tmp_path / "train_state.pt"
+    state.write_bytes(b"not a torch file")
+    _, record = train_policy(rows, policy_config_for(TASK, task_info, config), config, state_path=state)
+    assert len(record["history"]["val_loss"]) == 2
+    assert "ignoring the unreadable training state" in capsys.readouterr().out
