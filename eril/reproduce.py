@@ -55,6 +55,13 @@ demos x 12 tasks with 2 counterfactuals per key action, machine loaded to 3-4x i
 322 CPU s against about 72 s for the demos alone, i.e. about 0.5 CPU s per counterfactual per
 demo. The full run therefore takes ``counterfactuals`` = 4 (1200 demos x 4 x 0.5 s = 40 CPU
 min, about 20 min on 2 cores; 8 would double it and break the budget), the quick run 1.
+Remeasured on 2026-12-17 (2 cores, a single-process experiment beside it a third of the time):
+the full run's collection (K = 4) took 33 min for the first 8 tasks and about 10 min for 70
+stack_blocks demos, about 50 min for all 12 (the estimate above came from a resumed
+collection); demos with point clouds but no counterfactuals, 29 min for 1,200. Behaviour
+cloning of the object-frame policy on close_jar (100 demos) runs 300-400 epochs at 0.3-0.5 s
+each, 2-3.5 min per seed. The full protocol as set here needs about 3 hours on 2 cores: over
+the 2-hour budget, and too long for one 3-hour session to finish.
 Training, measured on stack_blocks (the largest task, 17 key actions per demo) with 50 demos:
 filtered predictor 10 CPU s, behaviour cloning 28 CPU s, one fine-tuning 8 (fixed) to 11
 (projected) CPU s. At 100 demos (about twice that) one task needs 3 predictors x 20 + 3 BC
