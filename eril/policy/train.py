@@ -160,6 +160,7 @@ STATE_SAVE_EVERY_S = 60.0  # wall seconds between saves of the training state (a
 
 
 def _save_state(path: Path, state: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(state, tmp)
     tmp.replace(path)
