@@ -38,9 +38,6 @@ import pandas as pd
 
 from eril.data.schema import DatasetError
 
-POSITION_SIZES_CM = (1, 2, 5)
-ROTATION_SIZES_DEG = (5, 10, 15)
-
 
 def _perturbation_kinds(rows: pd.DataFrame) -> pd.DataFrame:
     """Columns ``kind`` (reference / position / rotation / other) and ``size`` (cm or deg) per row."""
