@@ -128,11 +128,14 @@ class ReproduceConfig:
     side_episodes: int = 20  # lambda sweep and ablations (training seed 0 only)
     # 0 = fine-tuning without the energy term: the control that separates the energy term's
     # effect from that of fine-tuning itself.
-    lambdas: list[float] = field(default_factory=lambda: [0.0, 5.0, 7.0, 10.0, 50.0, 200.0])
+    lambdas: list[float] = field(default_factory=lambda: [0.0, 5.0, 10.0, 50.0, 200.0])
     main_lambda: float = 10.0
     formulations: list[str] = field(default_factory=lambda: list(layout.FORMULATIONS))
+    # Training seeds of the formulations other than the paper's fixed one (seeds 0..N-1, paired
+    # with the same seeds of the baseline and lambda = 0): 1 keeps the full run in its budget.
+    formulation_seeds: int = 1
     policy: str | None = None  # registered policy name; None = BCConfig's default
-    counterfactuals: int = 4  # perturbed executions per demo key action (if collection has them)
+    counterfactuals: int = 2  # perturbed executions per demo key action (if collection has them)
     data_efficiency: list[int] = field(default_factory=lambda: [10, 25, 50, 100])  # demos per task
     data_efficiency_episodes: int = 20
     # The baseline is the best of the train_seeds behaviour-cloning seeds per task, by success on
@@ -148,7 +151,7 @@ class ReproduceConfig:
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
 
     def __post_init__(self) -> None:
-        for name in ("demos", "eval_episodes", "train_seeds", "side_episodes", "workers"):
+        for name in ("demos", "eval_episodes", "train_seeds", "side_episodes", "workers", "formulation_seeds"):
             if getattr(self, name) < 1:
                 raise ErilError(f"reproduce: {name} must be at least 1, got {getattr(self, name)}")
         if self.select_episodes < 0:
@@ -222,7 +225,8 @@ def variants(config: ReproduceConfig) -> dict[str, Variant]:
     add(Variant(layout.lambda_variant(0.0), 0.0, "filtered", layout.FIXED, main_seeds, config.eval_episodes, "main"))
     for formulation in config.formulations:
         name = layout.formulation_variant(config.main_lambda, formulation)
-        add(Variant(name, config.main_lambda, "filtered", formulation, main_seeds, config.eval_episodes, "main"))
+        seeds = main_seeds if formulation == layout.FIXED else main_seeds[: config.formulation_seeds]
+        add(Variant(name, config.main_lambda, "filtered", formulation, seeds, config.eval_episodes, "main"))
     for lam in config.lambdas:
         add(Variant(layout.lambda_variant(lam), lam, "filtered", layout.FIXED, (0,), config.side_episodes, "sweep"))
     lam = config.main_lambda

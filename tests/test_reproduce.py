@@ -28,7 +28,10 @@ def test_variants_and_seeds_follow_the_layout():
     config = ReproduceConfig(lambdas=[0.0, 5.0, 10.0], main_lambda=10.0, train_seeds=3)
     vs = variants(config)
     assert vs["baseline"].seeds == vs["lambda_0"].seeds == vs["lambda_10"].seeds == (0, 1, 2)
-    assert vs["lambda_10_projected"].seeds == (0, 1, 2) and vs["lambda_10_projected"].formulation == "projected"
+    # the other formulations: the first formulation_seeds seeds (1 by default, to fit the budget)
+    assert vs["lambda_10_projected"].seeds == (0,) and vs["lambda_10_projected"].formulation == "projected"
+    both = variants(ReproduceConfig(train_seeds=3, formulation_seeds=2))
+    assert both["lambda_10_constrained"].seeds == (0, 1) and both["lambda_10"].seeds == (0, 1, 2)
     assert vs["lambda_5"].seeds == (0,) and vs["lambda_10_unfiltered"].seeds == (0,)
     assert layout.formulation_variant(10.0, "fixed") == "lambda_10" and layout.lambda_variant(0.5) == "lambda_0.5"
     run = RunLayout("r")
