@@ -645,7 +645,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=_cmd_reproduce)
     cmp = sub.add_parser(
         "compare",
-        help="paired comparison of two evaluations (same scenes): success and work differences with 95 % intervals",
+        help="paired comparison of two evaluations (same scenes): success and work differences with 95 %% intervals",
     )
     cmp.add_argument("eval_a", help="eval_info.json of A, its directory, or a directory of seed_<s>/eval_info.json")
     cmp.add_argument("eval_b", help="the same for B (reported as B - A)")

@@ -25,3 +25,20 @@ def test_task_demo_prints_work_and_writes_video(capsys, tmp_path):
     out = capsys.readouterr().out
     assert "press_button2" in out and "total work E =" in out and "success" in out
     assert video.stat().st_size > 10_000
+
+
+def test_every_help_page_renders(capsys):
+    """argparse formats help strings with %: a stray "95 % intervals" broke `eril --help`."""
+    import argparse
+
+    import pytest
+
+    from eril.cli import build_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    for argv in [["--help"]] + [[name, "--help"] for name in commands]:
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        assert exit_info.value.code == 0, argv
+    assert "reproduce" in capsys.readouterr().out
