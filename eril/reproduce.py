@@ -144,16 +144,24 @@ class ReproduceConfig:
     # single training seed, or a multi-task policy): no selection, seed s of every variant is
     # fine-tuned from behaviour-cloning seed s.
     select_episodes: int = 20
+    # How many behaviour-cloning seeds are candidates for the selection (seeds 0..N-1; at most
+    # train_seeds). 2 keeps the full run in its budget: one candidate of the largest task costs
+    # about 5 CPU minutes.
+    select_candidates: int = 2
     workers: int = 2
     seed: int = 0
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     bc: BCConfig = field(default_factory=BCConfig)
-    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    # Patience 20 (the command's default is 40): a fine-tuning that does not improve the validation
+    # L_total keeps the pretrained policy, and most stop that way; half their epochs, same result.
+    finetune: FinetuneConfig = field(default_factory=lambda: FinetuneConfig(patience=20))
 
     def __post_init__(self) -> None:
         for name in ("demos", "eval_episodes", "train_seeds", "side_episodes", "workers", "formulation_seeds"):
             if getattr(self, name) < 1:
                 raise ErilError(f"reproduce: {name} must be at least 1, got {getattr(self, name)}")
+        if not 1 <= self.select_candidates:
+            raise ErilError(f"reproduce: select_candidates must be at least 1, got {self.select_candidates}")
         if self.select_episodes < 0:
             raise ErilError(f"reproduce: select_episodes must be 0 (no selection) or more, got {self.select_episodes}")
         unknown = [f for f in self.formulations if f not in layout.FORMULATIONS]
@@ -253,7 +261,12 @@ def finetune_config(config: ReproduceConfig, variant: Variant, train_seed: int) 
 def selects_baseline(config: ReproduceConfig) -> bool:
     """Whether the baseline is selected from several behaviour-cloning seeds (``select_episodes``)."""
     multitask = config_class(config.bc_config(0).policy).multitask
-    return config.select_episodes > 0 and config.train_seeds > 1 and not multitask
+    return config.select_episodes > 0 and config.train_seeds > 1 and candidate_seeds(config) > 1 and not multitask
+
+
+def candidate_seeds(config: ReproduceConfig) -> int:
+    """How many behaviour-cloning seeds the baseline is selected from."""
+    return min(config.select_candidates, config.train_seeds)
 
 
 def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
@@ -266,7 +279,7 @@ def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
     from eril.evaluate.rollout import checkpoint_digest
     from eril.policy.selection import validation_success
 
-    seeds = range(config.train_seeds)
+    seeds = range(candidate_seeds(config))
     digests = [checkpoint_digest(run.policy(layout.CANDIDATE, s, task)) for s in seeds]
     record_path = run.selection(task)
     record = json.loads(record_path.read_text()) if record_path.exists() else None
@@ -289,7 +302,7 @@ def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
         tmp.replace(record_path)
     chosen = int(record["chosen_seed"])
     source = run.policy(layout.CANDIDATE, chosen, task)
-    for s in seeds:
+    for s in range(config.train_seeds):
         target = run.policy(layout.BASELINE, s, task)
         if target.exists() and checkpoint_digest(target) == digests[chosen]:
             continue
@@ -324,8 +337,9 @@ def train_task(job: tuple[ReproduceConfig, str]) -> str:
     # are trained before the per-task jobs, by train_multitask_baselines)
     # (selected: the seeds are candidates, and the best by validation rollouts is the baseline)
     multitask = config_class(config.bc_config(0).policy).multitask
-    trained_as = layout.CANDIDATE if selects_baseline(config) else layout.BASELINE
-    for s in range(config.train_seeds if not multitask else 0):
+    selected = selects_baseline(config)
+    trained_as = layout.CANDIDATE if selected else layout.BASELINE
+    for s in range(0 if multitask else candidate_seeds(config) if selected else config.train_seeds):
         directory = run.policy(trained_as, s, task)
         train_task_policy(frame, info["tasks"][task], task, directory, config.bc_config(s), dataset=run.dataset)
     if selects_baseline(config):

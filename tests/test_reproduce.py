@@ -14,7 +14,15 @@ from eril.policy.train import BCConfig
 from eril.predictor.train import PredictorConfig
 from eril.report.paper import write_report
 from eril.report.tables import latex_table, markdown_table
-from eril.reproduce import ReproduceConfig, evaluation_plan, formulations_available, reproduce, variants
+from eril.reproduce import (
+    ReproduceConfig,
+    candidate_seeds,
+    evaluation_plan,
+    formulations_available,
+    reproduce,
+    selects_baseline,
+    variants,
+)
 
 
 def test_tables_render():
@@ -32,6 +40,10 @@ def test_variants_and_seeds_follow_the_layout():
     assert vs["lambda_10_projected"].seeds == (0,) and vs["lambda_10_projected"].formulation == "projected"
     both = variants(ReproduceConfig(train_seeds=3, formulation_seeds=2))
     assert both["lambda_10_constrained"].seeds == (0, 1) and both["lambda_10"].seeds == (0, 1, 2)
+    # the baseline is selected from select_candidates behaviour-cloning seeds, copied to every seed
+    assert candidate_seeds(config) == 2 and selects_baseline(config)
+    assert not selects_baseline(ReproduceConfig(train_seeds=3, select_candidates=1))
+    assert candidate_seeds(ReproduceConfig(train_seeds=2, select_candidates=5)) == 2
     assert vs["lambda_5"].seeds == (0,) and vs["lambda_10_unfiltered"].seeds == (0,)
     assert layout.formulation_variant(10.0, "fixed") == "lambda_10" and layout.lambda_variant(0.5) == "lambda_0.5"
     run = RunLayout("r")

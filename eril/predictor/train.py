@@ -1,6 +1,6 @@
 """Training the energy predictor (paper Sec. 3.2), one per task.
 
-Huber loss on the work in J, RAdamScheduleFree (lr 1e-3, weight decay 1e-4), batch 1024,
+Huber loss on the work in J, RAdamScheduleFree (lr 3e-3, weight decay 1e-4), batch 1024,
 early stopping on a validation split. Splits are by episode (a key action's neighbours in its
 episode share its state, so a split by key action would leak). Schedule-free optimisers keep
 two weight sequences: ``optimizer.train()`` before training steps and ``optimizer.eval()``
@@ -31,11 +31,15 @@ class PredictorError(ErilError):
 
 @dataclass
 class PredictorConfig:
-    lr: float = 1e-3
+    # lr 3e-3 for 1,000 epochs reaches what 1e-3 reaches in 3,000 (measured on put_item_in_drawer,
+    # 100 demos with 4 counterfactuals per key action, 1 thread: validation MAE 0.935 J in 114 CPU s
+    # against 0.934 J in 383 s; 1e-3 for 1,000 epochs: 1.194 J). Both were still improving at
+    # their last epoch, so max_epochs, not patience, ends a training.
+    lr: float = 3e-3
     weight_decay: float = 1e-4
     batch_size: int = 1024
-    max_epochs: int = 3000
-    patience: int = 300  # epochs without a better validation MAE
+    max_epochs: int = 1000
+    patience: int = 100  # epochs without a better validation MAE
     huber_delta: float = 1.0  # J
     hidden: int = 256
     layers: int = 3
