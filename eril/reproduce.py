@@ -511,10 +511,13 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
     t0 = time.perf_counter()
     plan = [p for p in evaluation_plan(config) if (p[1].policies(p[0], p[2]) / config.tasks[0]).exists()]
     log(f"[4/5] evaluating ({len(plan)} evaluations, paired on the same scenes)")
-    episodes = 0
+    episodes = reused = 0
     for i, (name, where, s, n) in enumerate(plan):
         log(f"      {i + 1}/{len(plan)} {where.policies(name, s).relative_to(run.root)}: {n} episodes per task")
-        evaluate(
+        # A fine-tuning that kept the pretrained policy has the baseline's weights: its episodes on
+        # the same scenes (same repeat) are copied from the evaluations before it, not rolled out.
+        earlier = [w.evaluation(v, s2) for v, w, s2, _ in plan[:i] if s2 == s]
+        info = evaluate(
             where.policies(name, s),
             config.tasks,
             episodes=n,
@@ -522,9 +525,12 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
             workers=config.workers,
             out=where.evaluation(name, s),
             repeat=s,  # training seed s meets the scenes of repeat s, in every variant
+            reuse_from=earlier,
         )
         episodes += n * len(config.tasks)
+        reused += info["config"].get("reused_episodes", 0)
         clock.lap("evaluate_s")
+    timings["evaluate_reused_episodes"] = float(reused)
     timings["evaluate_s"] = time.perf_counter() - t0
     timings["evaluate_episodes"] = float(episodes)
     clock.lap("evaluate_s")

@@ -86,6 +86,7 @@ def test_reproduce_end_to_end(tmp_path):
         "internal_features",
         "data_efficiency",
         "headroom",
+        "finetune_outcome",
     ):
         assert (report / f"{name}.md").exists() and (report / f"{name}.tex").exists(), name
     assert "| push_buttons | position " in (report / "headroom_detail.md").read_text()
@@ -98,6 +99,8 @@ def test_reproduce_end_to_end(tmp_path):
     assert set(summary["data_efficiency"]) == {"4", "8"}
     assert set(summary["formulations"]) == set(config.formulations)
     assert summary["headroom_free_space_pct"]  # measured from the run's counterfactual rows
+    # every fine-tuned (task, seed) is counted, moved from the pretrained policy or not
+    assert summary["finetune_moved"]["lambda_10"].endswith("/ 2")
 
     run = RunLayout(config.out)
     for name, variant in variants(config).items():

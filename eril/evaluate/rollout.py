@@ -18,6 +18,10 @@ a few episodes of one task; any number of worker processes, here or on a Ray clu
 ``out/episodes/<task>/unit-<a>-<b>.json``, and a rerun skips finished units, so an
 interrupted evaluation resumes where it stopped. A unit read back must hold exactly the
 episodes its name says, written by the same settings, or it is refused with its path.
+``reuse_from``: other evaluations' directories whose finished units of the same settings (the same
+scene seed and the same weights, by digest) are copied instead of rolled out again: rollouts
+are deterministic, so they hold the very episodes this evaluation would roll out (a fine-tuning
+that kept the pretrained policy writes the pretrained weights, byte for byte).
 
 Per-task summaries carry 95 % intervals (:mod:`eril.evaluate.stats`): ``pc_success_ci``
 (Wilson) and ``avg_work_J_ci`` (bootstrap over the successful episodes); a task without a
@@ -421,6 +425,22 @@ def _load_unit(path: Path, settings: dict, task: str, start: int, end: int) -> l
     return episodes
 
 
+def _reusable_unit(roots, settings: dict, task: str, start: int, end: int) -> tuple[str, list[dict]] | None:
+    """(path, records) of unit [start, end) of ``task`` from the first of ``roots`` that holds it
+    with exactly ``settings`` (scene seed and weights digest); None if none does."""
+    for root in roots:
+        path = unit_path(Path(root), task, start, end)
+        if not path.exists():
+            continue
+        try:
+            if json.loads(path.read_text()).get("settings") != settings:
+                continue
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+            continue  # not this evaluation's to judge: its own run reports it
+        return str(path), _load_unit(path, settings, task, start, end)
+    return None
+
+
 def _ranges(values: list) -> str:
     shown = ", ".join(str(v) for v in values[:6])
     return f"episodes {shown}{', ...' if len(values) > 6 else ''}"
@@ -439,6 +459,7 @@ def evaluate(
     backend: str = "local",
     address: str | None = None,
     refine: RefineConfig | None = None,
+    reuse_from: list[str | Path] | tuple = (),
 ) -> dict:
     """Evaluate ``policy_dir/<task>/`` on ``episodes`` held-out episodes of each task; LeRobot's eval_info.
 
@@ -475,10 +496,19 @@ def evaluate(
     units = plan_units(tasks, episodes, unit_size)
     records: dict[tuple[str, int], list[dict]] = {}
     pending = []
+    reused = 0
     for task, a, b in units:
         path = unit_path(root, task, a, b) if root is not None else None
         if path is not None and path.exists():
             records[(task, a)] = _load_unit(path, settings[task], task, a, b)
+            reused += (b - a) * bool(json.loads(path.read_text()).get("reused_from"))
+        elif (found := _reusable_unit(reuse_from, settings[task], task, a, b)) is not None:
+            source, records[(task, a)] = found
+            reused += b - a
+            if path is not None:
+                _write_json_atomic(
+                    {"settings": settings[task], "episodes": records[(task, a)], "reused_from": source}, path
+                )
         else:
             video_dir = str(root / "videos") if root is not None and videos > 0 else None
             pending.append(
@@ -530,6 +560,8 @@ def evaluate(
             "workers": workers,
             **({"backend": backend} if backend != "local" else {}),
             "unit_size": unit_size,
+            # episodes copied from an evaluation of the same weights on the same scenes (reuse_from)
+            "reused_episodes": reused,
             "checkpoint_sha256": {t: s["checkpoint_sha256"] for t, s in settings.items()},
             "eril_version": eril.__version__,
         },

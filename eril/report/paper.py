@@ -568,6 +568,67 @@ def selection_section(ctx: ReportContext) -> str:
     )
 
 
+def finetune_outcome_section(ctx: ReportContext) -> str:
+    """How far fine-tuning moved each variant from the pretrained policy, from the checkpoints'
+    records: a fine-tuning whose validation L_total never beat the pretrained policy's keeps the
+    pretrained weights (best epoch -1), and is then the baseline under another name."""
+    from eril.reproduce import variants
+
+    rows, detail = [], []
+    for variant in variants(ctx.config).values():
+        if variant.name == layout.BASELINE:
+            continue
+        records = []
+        for s in variant.seeds:
+            for task in ctx.tasks:
+                path = ctx.run.policy(variant.name, s, task) / "config.json"
+                if path.exists():
+                    record = json.loads(path.read_text()).get("finetune", {})
+                    if "val_before" in record:
+                        records.append((s, task, record))
+        if not records:
+            continue
+
+        def change(record: dict, part: str) -> float:
+            before, after = record["val_before"][part], record["val_after"][part]
+            return 100.0 * (after - before) / before if before else float("nan")
+
+        moved = [r for _, _, r in records if r.get("best_epoch", -1) >= 0]
+        rows.append(
+            [
+                variant.name,
+                f"{len(moved)} / {len(records)}",
+                _mean([change(r, "task") for r in moved]) if moved else None,
+                _mean([change(r, "energy") for r in moved]) if moved else None,
+            ]
+        )
+        for s, task, r in records:
+            detail.append(
+                [variant.name, s, paper_name(task), r.get("best_epoch", -1), change(r, "task"), change(r, "energy")]
+            )
+    if not rows:
+        return ""
+    ctx.summary["finetune_moved"] = {r[0]: r[1] for r in rows}
+    headers = ["Task", "best epoch", "val L_task change [%]", "val L_energy change [%]"]
+    (ctx.report / "finetune_outcome_detail.md").write_text(
+        markdown_table(["Variant", "seed", *headers], [[d[0], d[1], *d[2:]] for d in detail], 2)
+    )
+    md = _write(
+        ctx,
+        "finetune_outcome",
+        "Fine-tuning outcome: how many (task, seed) fine-tunings left the pretrained policy",
+        ["Variant", "moved", "val L_task change [%]", "val L_energy change [%]"],
+        rows,
+        "A fine-tuning keeps the pretrained policy unless some epoch lowers its validation L_total; "
+        "changes are means over the fine-tunings that moved.",
+        "tab:finetune_outcome",
+    )
+    return md + (
+        "\nA fine-tuning that moved none of a variant's (task, seed) pairs is the baseline under another name: "
+        "its paired differences are 0 by construction. Per task and seed: `finetune_outcome_detail.md`.\n"
+    )
+
+
 def headroom_section(ctx: ReportContext) -> str:
     """What small action changes could save at all, from the dataset's counterfactual executions
     (:mod:`eril.data.headroom`): the ceiling next to which the formulations' savings stand."""
@@ -664,6 +725,7 @@ def write_report(config, root: Path, timings: dict) -> Path:
         selection_section(ctx),
         table2_main(ctx),
         formulations_table(ctx),
+        finetune_outcome_section(ctx),
         table3_filtering(ctx),
         lambda_table(ctx),
         internal_table(ctx),

@@ -241,6 +241,31 @@ def test_resume_skips_finished_units(policy_dir, evaluated, tmp_path):
         evaluate(policy_dir, [TASK], episodes=6, seed=1, out=copy, unit_size=2)
 
 
+def test_units_of_the_same_weights_and_scenes_are_reused_not_rolled_out(policy_dir, evaluated, tmp_path):
+    """A copy of a checkpoint (a fine-tuning that kept the pretrained weights) gets the earlier
+    evaluation's episodes; other scenes are rolled out (the settings hold the weights' digest too)."""
+    import shutil
+
+    info, out = evaluated
+    same = tmp_path / "same"
+    shutil.copytree(policy_dir, same)
+    unit = unit_path(out, TASK, 0, 2)
+    marked = json.loads(unit.read_text())
+    marked["episodes"][0]["work_J"] = 54321.0  # proves the episode was copied, not rolled out
+    unit.write_text(json.dumps(marked))
+    try:
+        again = evaluate(same, [TASK], episodes=6, seed=0, out=tmp_path / "b", unit_size=2, reuse_from=[out])
+    finally:
+        marked["episodes"][0]["work_J"] = info["per_episode"][0]["work_J"]
+        unit.write_text(json.dumps(marked))
+    assert again["config"]["reused_episodes"] == 6 and again["per_episode"][0]["work_J"] == 54321.0
+    assert json.loads(unit_path(tmp_path / "b", TASK, 0, 2).read_text())["reused_from"] == str(unit)
+    resumed = evaluate(same, [TASK], episodes=6, seed=0, out=tmp_path / "b", unit_size=2)
+    assert resumed["config"]["reused_episodes"] == 6  # read back from its own units, still counted
+    other_scenes = evaluate(same, [TASK], episodes=2, seed=0, repeat=1, unit_size=2, reuse_from=[out])
+    assert other_scenes["config"]["reused_episodes"] == 0
+
+
 def test_a_unit_holding_other_episodes_than_its_name_is_refused(policy_dir, evaluated, tmp_path, capsys):
     _, out = evaluated
     copy = tmp_path / "out"
