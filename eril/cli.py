@@ -328,6 +328,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         )
     if args.tasks:
         config.tasks = parse_task_list(args.tasks)
+    config = config.with_overrides(args.set or [])
     report = reproduce(config)
     print((report / "README.md").read_text())
     return 0
@@ -642,6 +643,13 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--seed", type=int, default=0)
     rep.add_argument("--tasks", default=None, help="subset of tasks (default: all 12)")
     rep.add_argument("--policy", default=None, help="registered policy to behaviour-clone (default: the default)")
+    rep.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="override a top-level setting of eril/reproduce.py's ReproduceConfig, VALUE as JSON "
+        "(repeatable), e.g. --set eval_episodes=50 --set 'lambdas=[0, 10]'",
+    )
     rep.set_defaults(func=_cmd_reproduce)
     cmp = sub.add_parser(
         "compare",

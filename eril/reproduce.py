@@ -193,6 +193,34 @@ class ReproduceConfig:
             finetune=FinetuneConfig(max_epochs=60, patience=20),
         )
 
+    def with_overrides(self, assignments: list[str]) -> ReproduceConfig:
+        """A copy with ``NAME=VALUE`` settings (VALUE is JSON: ``eval_episodes=50``, ``lambdas=[0, 10]``,
+        ``formulations=["fixed"]``); only top-level numbers, strings and lists of them."""
+        changes = {}
+        settable = {f.name: f for f in fields(self) if f.name not in ("predictor", "bc", "finetune")}
+        for assignment in assignments:
+            name, sep, text = assignment.partition("=")
+            name = name.strip()
+            if not sep or name not in settable:
+                raise ErilError(f"--set {assignment!r}: expected NAME=VALUE with NAME one of {sorted(settable)}")
+            try:
+                value = json.loads(text)
+            except json.JSONDecodeError:
+                value = text  # a bare string: --set out=runs/x
+            current = getattr(self, name)
+            if (
+                isinstance(current, bool) != isinstance(value, bool)
+                or (isinstance(current, (int, float)) and not isinstance(value, (int, float)))
+                or (isinstance(current, list) and not isinstance(value, list))
+            ):
+                raise ErilError(f"--set {name}: {value!r} is not a {type(current).__name__} like {current!r}")
+            if isinstance(current, int) and not isinstance(current, bool) and isinstance(value, float):
+                if not value.is_integer():
+                    raise ErilError(f"--set {name}: {value!r} must be an integer")
+                value = int(value)
+            changes[name] = value
+        return replace(self, **changes) if changes else self
+
     def bc_config(self, train_seed: int) -> BCConfig:
         """BCConfig of training seed ``train_seed`` (0..train_seeds-1), with the chosen policy."""
         bc = replace(self.bc, seed=self.seed + train_seed)
