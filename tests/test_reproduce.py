@@ -174,3 +174,19 @@ def test_reproduce_runs_the_paper_with_the_visual_policy(tmp_path):
     assert json.loads((run.policy("lambda_10", 0, "push_buttons") / "config.json").read_text())["policy_type"] == "rvt"
     info = json.loads(run.eval_info("lambda_10", 0).read_text())
     assert {r["task"] for r in info["per_episode"]} == set(config.tasks)
+
+
+def test_settings_are_overridden_from_the_command_line_with_checked_types():
+    config = ReproduceConfig().with_overrides(["lambdas=[0.0, 10.0]", "eval_episodes=50", "data_efficiency=[100]"])
+    assert config.lambdas == [0.0, 10.0] and config.eval_episodes == 50 and config.data_efficiency == [100]
+    assert set(variants(config)) >= {"baseline", "lambda_0", "lambda_10"} and "lambda_5" not in variants(config)
+    for bad, message in [
+        ("nope=1", "NAME one of"),
+        ("eval_episodes", "NAME one of"),
+        ("lambdas=3", "not a list"),
+        ("eval_episodes=1.5", "must be an integer"),
+        ('eval_episodes="many"', "not a int"),
+        ("train_seeds=0", "at least 1"),
+    ]:
+        with pytest.raises(ErilError, match=message):
+            ReproduceConfig().with_overrides([bad])
