@@ -78,6 +78,9 @@ def finetune_task(
         "pretrained_digest": checkpoint_digest(Path(pretrained)),
         "predictor_digest": checkpoint_digest(Path(predictor_dir)),
     }
+    if predictor.config.get("extra_dim"):
+        # Fine-tunings made while the energy gradient also reached the features are retrained.
+        key["policy_features"] = "detached"
     if not check_or_retrain(directory, key, overwrite=overwrite):
         tuned, record = finetune_policy(policy, predictor, rows, config)
         extra = {"task": task, "pretrained": str(pretrained), "predictor": str(predictor_dir)}
