@@ -18,8 +18,8 @@ meet different scenes (more distinct scenes per task for the same number of roll
 lambda sweep and the ablations (one training seed, fewer episodes) use the first episodes of
 seed 0's scenes, so they are paired with seed 0 of the main variants.
 
-The baseline is selected, as a user would deploy one: behaviour cloning with ``train_seeds``
-seeds per task, each seed rolled out on ``select_episodes`` = 20 validation scenes (seeds no
+The baseline is selected, as a user would deploy one: behaviour cloning with ``select_candidates``
+= 2 seeds per task, each seed rolled out on ``select_episodes`` = 20 validation scenes (seeds no
 evaluation uses), the best kept (``selection/<task>.json``). Training seeds of one configuration
 differ by up to 80 points on a task (full run, seed 1: light_bulb_in 3 / 82 / 9 %); measured
 on 100 scenes per task, best of 3 by 20 rollouts 88.0 % [86.0, 89.7] against seed 0's 81.8 %,
@@ -44,33 +44,29 @@ rate depends on the policy: 30 % success gives ~85 episodes/min, 90 % success (t
 baseline's target) ~240/min. The quick run's evaluation stage with the object-frame baseline
 (20 demos, 46 % success) measured 143 episodes/min (360 episodes in 151 s, machine loaded).
 
-Full run: 6 main variants x 3 seeds x 34 x 12 = 7,344 episodes, the sweep (4 more lambdas)
-and 2 ablations x 20 x 12 = 1,440, data efficiency (10, 25, 50 demos; 100 is the baseline's
-seed 0) 3 x 20 x 12 = 720: 9,504 episodes, 40 min at 240/min (a 90 % baseline), about 115 min
-at 83/min (the old 30 % state MLP, which then exceeds the 2-hour budget with collection and
-training: run it with fewer ``eval_episodes``). Collection and training take the rest.
+Full run, as set here: main variants (baseline, lambda = 0, lambda = 10) 3 seeds x 34 x 12 =
+3,672 episodes, the 3 other formulations 34 x 12 = 1,224, the sweep (5, 50, 200) and 2 ablations
+x 20 x 12 = 1,200, data efficiency (10, 25, 50 demos; 100 is candidate seed 0) 4 x 20 x 12 =
+960, selection 2 x 20 x 12 = 480 (during training). Fine-tuned policies that kept the pretrained
+weights reuse the baseline's episodes.
 
-Counterfactual labels are the costly part of collection: measured here (quick settings, 20
-demos x 12 tasks with 2 counterfactuals per key action, machine loaded to 3-4x its cores),
-322 CPU s against about 72 s for the demos alone, i.e. about 0.5 CPU s per counterfactual per
-demo. The full run therefore takes ``counterfactuals`` = 4 (1200 demos x 4 x 0.5 s = 40 CPU
-min, about 20 min on 2 cores; 8 would double it and break the budget), the quick run 1.
-Remeasured on 2026-12-17 (2 cores, a single-process experiment beside it a third of the time):
-the full run's collection (K = 4) took 33 min for the first 8 tasks and about 10 min for 70
-stack_blocks demos, about 50 min for all 12 (the estimate above came from a resumed
-collection); demos with point clouds but no counterfactuals, 29 min for 1,200. Behaviour
-cloning of the object-frame policy on close_jar (100 demos) runs 300-400 epochs at 0.3-0.5 s
-each, 2-3.5 min per seed. The full protocol as set here needs about 3 hours on 2 cores: over
-the 2-hour budget, and too long for one 3-hour session to finish.
-Training, measured on stack_blocks (the largest task, 17 key actions per demo) with 50 demos:
-filtered predictor 10 CPU s, behaviour cloning 28 CPU s, one fine-tuning 8 (fixed) to 11
-(projected) CPU s. At 100 demos (about twice that) one task needs 3 predictors x 20 + 3 BC
-seeds x 55 + 3 data-efficiency BCs (~50) + 21 fine-tunings x 20, about 700 CPU s, and less
-for the smaller tasks: about 12 x 450 CPU s = 45 min on 2 cores. Full-run estimate on a
-free 2-core machine: collection ~25 min + training ~45 min + evaluation ~40 min (90 %
-success) = about 1 h 50 min. At the 143 episodes/min measured with a 46 % baseline the
-evaluation takes ~66 min and the run ~2 h 15 min: then lower ``eval_episodes`` (26 x 3
-seeds = 78 per task saves ~12 min) or ``counterfactuals`` (2 saves ~10 min).
+Measured on 2026-12-17, full run at seed 0 (2 cores, object-frame baseline):
+- Collection, 100 demos x 12 tasks with 2 counterfactuals per key action: 43.5 min, with a
+  one-process experiment beside it for about half of that (4 counterfactuals, earlier: about
+  50 min).
+- Training, per task on one worker, uncontended (put_item_in_drawer, 12 RLBench keyframes; file
+  times): predictors 1.1 min each, behaviour cloning 3 min per candidate (stack_blocks 7.7 min),
+  selection 0.75 min, the internal-features predictor 1.2 min, a fine-tuning 1-1.6 min (it runs
+  until 20 epochs bring no better validation L_total: 100-160 epochs here; constrained on
+  stack_blocks 4.7 min), 13 fine-tunings 16 min: 26 min for the task, about 2.2 min per
+  keyframe, i.e. about 87 min for the 79 keyframes of the 12 tasks on 2 workers. Fine-tuning
+  is 60 % of training.
+- So the protocol above needs about 3 h (collection 40 + training 90 + evaluation 30-40 min):
+  over the 2-hour budget. Cutting to it needs fine-tuning at about half its cost (fewer epochs
+  or fewer fine-tuned variants) as well as the cuts already made (2 counterfactuals, 2
+  selection candidates, the predictor's 3x shorter schedule, formulations on one seed).
+  ``--set`` overrides any of these settings for one run (``--set 'lambdas=[0.0, 10.0]' --set
+  'data_efficiency=[100]'`` drops the sweep and the data-efficiency curve).
 
 Quick run: 1 training seed, 4 episodes x 12 tasks per main variant,
 2 for the sweep and ablations, the data-efficiency points 10 and 20 demos at 2 episodes: 384
