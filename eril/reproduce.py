@@ -148,16 +148,23 @@ class ReproduceConfig:
     seed: int = 0
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     bc: BCConfig = field(default_factory=BCConfig)
-    # Patience 20 (the command's default is 40): a fine-tuning that does not improve the validation
-    # L_total keeps the pretrained policy, and most stop that way; half their epochs, same result.
+    # Patience 20 (the command's default is 40): half the epochs after the last improvement. Measured
+    # at seed 0, almost every fine-tuning improved its validation L_total for 100-160 epochs first.
     finetune: FinetuneConfig = field(default_factory=lambda: FinetuneConfig(patience=20))
 
     def __post_init__(self) -> None:
-        for name in ("demos", "eval_episodes", "train_seeds", "side_episodes", "workers", "formulation_seeds"):
+        names = (
+            "demos",
+            "eval_episodes",
+            "train_seeds",
+            "side_episodes",
+            "workers",
+            "formulation_seeds",
+            "select_candidates",
+        )
+        for name in names:
             if getattr(self, name) < 1:
                 raise ErilError(f"reproduce: {name} must be at least 1, got {getattr(self, name)}")
-        if not 1 <= self.select_candidates:
-            raise ErilError(f"reproduce: select_candidates must be at least 1, got {self.select_candidates}")
         if self.select_episodes < 0:
             raise ErilError(f"reproduce: select_episodes must be 0 (no selection) or more, got {self.select_episodes}")
         unknown = [f for f in self.formulations if f not in layout.FORMULATIONS]
@@ -363,10 +370,11 @@ def train_task(job: tuple[ReproduceConfig, str]) -> str:
     multitask = config_class(config.bc_config(0).policy).multitask
     selected = selects_baseline(config)
     trained_as = layout.CANDIDATE if selected else layout.BASELINE
-    for s in range(0 if multitask else candidate_seeds(config) if selected else config.train_seeds):
+    n_trained = candidate_seeds(config) if selected else config.train_seeds
+    for s in range(0 if multitask else n_trained):
         directory = run.policy(trained_as, s, task)
         train_task_policy(frame, info["tasks"][task], task, directory, config.bc_config(s), dataset=run.dataset)
-    if selects_baseline(config):
+    if selected:
         select_baseline(config, run, task)
     # 3. the internal-features predictor: inputs extended with baseline seed 0's hidden features
     internal = _train_internal_predictor(config, run, rows, task)

@@ -430,14 +430,11 @@ def _reusable_unit(roots, settings: dict, task: str, start: int, end: int) -> tu
     with exactly ``settings`` (scene seed and weights digest); None if none does."""
     for root in roots:
         path = unit_path(Path(root), task, start, end)
-        if not path.exists():
-            continue
-        try:
-            if json.loads(path.read_text()).get("settings") != settings:
-                continue
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
-            continue  # not this evaluation's to judge: its own run reports it
-        return str(path), _load_unit(path, settings, task, start, end)
+        if path.exists():
+            try:
+                return str(path), _load_unit(path, settings, task, start, end)
+            except EvaluationError:
+                continue  # other settings (or damaged: its own evaluation reports that)
     return None
 
 
