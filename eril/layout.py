@@ -10,6 +10,9 @@ OUT/
   predictors/<kind>/<task>/                  kind: filtered | unfiltered | internal
   policies/<variant>/seed_<s>/<task>/        one checkpoint per variant, training seed, task
   selection/<task>.json                      which behaviour-cloning seed became the baseline
+  selection/budgets/<variant>/seed_<s>/<task>/
+                                             the constrained formulation's budget candidates and
+                                             selection.json (eril.finetune.budget)
   eval/<variant>/seed_<s>/eval_info.json     evaluation of that training seed (eril evaluate)
   data_efficiency/demos_<n>/seed_<s>/...     policies/ and eval/ of the baseline on n demos
   report/
@@ -32,7 +35,8 @@ from pathlib import Path
 BASELINE = "baseline"
 CANDIDATE = "baseline_candidate"  # behaviour-cloning seeds the baseline is selected from
 FIXED = "fixed"  # the paper's formulation: fixed lambda, normalised by the whole label range
-FORMULATIONS = ("fixed", "per_waypoint", "projected", "constrained")
+CONSTRAINED = "constrained"  # its budget may be chosen per task (eril.finetune.budget)
+FORMULATIONS = ("fixed", "per_waypoint", "projected", CONSTRAINED)
 PREDICTOR_KINDS = ("filtered", "unfiltered", "internal")
 
 
@@ -105,6 +109,10 @@ class RunLayout:
     def selection(self, task: str) -> Path:
         """``selection/<task>.json``: the candidates' validation success and the one chosen."""
         return self.root / "selection" / f"{task}.json"
+
+    def budget_candidates(self, variant: str, seed: int, task: str) -> Path:
+        """``selection/budgets/<variant>/seed_<s>/<task>``: ``budget_<b>/`` checkpoints and ``selection.json``."""
+        return self.root / "selection" / "budgets" / variant / seed_dir(seed) / task
 
     def evaluation(self, variant: str, seed: int) -> Path:
         """``eval/<variant>/seed_<s>``: the ``eril evaluate --out`` of that training seed."""

@@ -144,6 +144,12 @@ class ReproduceConfig:
     # train_seeds). 2 keeps the full run in its budget: one candidate of the largest task costs
     # about 5 CPU minutes.
     select_candidates: int = 2
+    # The constrained formulation's budget per task, success-constrained (eril.finetune.budget):
+    # loosest first, the first whose fine-tuned policy solves at least the baseline's validation
+    # success minus budget_tolerance of select_episodes validation scenes; none: the baseline is
+    # kept. Empty (or select_episodes = 0): finetune.budget on every task.
+    budgets: list[float] = field(default_factory=lambda: [0.5, 0.2, 0.05])
+    budget_tolerance: float = 0.05
     workers: int = 2
     seed: int = 0
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
@@ -167,6 +173,10 @@ class ReproduceConfig:
                 raise ErilError(f"reproduce: {name} must be at least 1, got {getattr(self, name)}")
         if self.select_episodes < 0:
             raise ErilError(f"reproduce: select_episodes must be 0 (no selection) or more, got {self.select_episodes}")
+        if self.budgets:
+            from eril.finetune.budget import check_budgets
+
+            check_budgets(self.budgets, self.budget_tolerance, max(self.select_episodes, 1))
         unknown = [f for f in self.formulations if f not in layout.FORMULATIONS]
         if unknown:
             raise ErilError(f"reproduce: unknown formulations {unknown}; known: {list(layout.FORMULATIONS)}")
@@ -179,20 +189,24 @@ class ReproduceConfig:
         return ReproduceConfig(
             out=out,
             quick=True,
-            demos=20,
+            demos=12,
             eval_episodes=4,
             train_seeds=1,
             side_episodes=2,
             lambdas=[0.0, 10.0],
             policy=policy,
             counterfactuals=1,
-            data_efficiency=[10, 20],
+            data_efficiency=[6, 12],
             data_efficiency_episodes=2,
+            # No baseline selection at one training seed; the constrained budget's validation
+            # rollouts: 4 scenes per budget, two budgets.
+            select_episodes=4,
+            budgets=[0.5, 0.1],
             workers=workers,
             seed=seed,
-            predictor=PredictorConfig(max_epochs=600, patience=150),
+            predictor=PredictorConfig(max_epochs=400, patience=100),
             # A policy trained on a time budget (the visual one) gets 3 minutes here.
-            bc=BCConfig(max_epochs=500, patience=100, max_minutes=_quick_minutes(policy)),
+            bc=BCConfig(max_epochs=300, patience=60, max_minutes=_quick_minutes(policy)),
             finetune=FinetuneConfig(max_epochs=60, patience=20),
         )
 
@@ -345,6 +359,40 @@ def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
     return chosen
 
 
+def selects_budget(config: ReproduceConfig) -> bool:
+    """Whether the constrained formulation's budget is chosen per task by validation rollouts."""
+    return bool(config.budgets) and config.select_episodes > 0
+
+
+def select_constrained_budget(
+    config: ReproduceConfig, run: RunLayout, frame, task: str, variant: Variant, seed: int, fconf: FinetuneConfig
+) -> dict:
+    """The constrained variant of ``task`` and training seed ``seed``, its budget chosen by validation
+    success against the baseline's on the same scenes (its selection record's, where there is one)."""
+    from eril.finetune.budget import select_budget
+
+    baseline_success = None
+    if selects_baseline(config) and run.selection(task).exists():
+        record = json.loads(run.selection(task).read_text())
+        if record.get("episodes") == config.select_episodes:
+            baseline_success = float(record["validation_success"][int(record["chosen_seed"])])
+    return select_budget(
+        frame,
+        task,
+        run.policy(layout.BASELINE, seed, task),
+        run.predictor(variant.predictor, task),
+        run.policy(variant.name, seed, task),
+        run.budget_candidates(variant.name, seed, task),
+        fconf,
+        config.budgets,
+        config.select_episodes,
+        tolerance=config.budget_tolerance,
+        pretrained_success=baseline_success,
+        seed=config.seed,
+        dataset=run.dataset,
+    )
+
+
 def data_efficiency_points(config: ReproduceConfig) -> list[int]:
     """Demos per task of the data-efficiency plot that this run's dataset can serve."""
     return sorted({n for n in config.data_efficiency if 0 < n <= config.demos})
@@ -385,6 +433,9 @@ def train_task(job: tuple[ReproduceConfig, str]) -> str:
         for s in variant.seeds:
             fconf = finetune_config(config, variant, s)
             if fconf is None:
+                continue
+            if fconf.formulation == layout.CONSTRAINED and selects_budget(config):
+                select_constrained_budget(config, run, frame, task, variant, s, fconf)
                 continue
             finetune_task(
                 frame,

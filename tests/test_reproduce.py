@@ -66,7 +66,8 @@ def test_reproduce_end_to_end(tmp_path):
         train_seeds=2,
         side_episodes=2,
         lambdas=[10.0],
-        formulations=["fixed", "projected"] if formulations_available() else ["fixed"],
+        formulations=["fixed", "projected", "constrained"] if formulations_available() else ["fixed"],
+        budgets=[0.5, 0.1],
         counterfactuals=1,  # as the quick and full runs collect them
         data_efficiency=[4, 8],
         data_efficiency_episodes=2,
@@ -125,6 +126,22 @@ def test_reproduce_end_to_end(tmp_path):
     for s in (0, 1):
         assert (run.policy("baseline", s, "push_buttons") / "model.safetensors").read_bytes() == chosen.read_bytes()
     assert "Baseline selection" in readme and summary["selection"] == {"push_buttons": selection["chosen_seed"]}
+    if "constrained" in config.formulations:
+        # the constrained budget: chosen by validation success against the baseline's selection figure
+        budget = json.loads(
+            (run.budget_candidates("lambda_10_constrained", 0, "push_buttons") / "selection.json").read_text()
+        )
+        assert budget["pretrained_validation_success"] == selection["validation_success"][selection["chosen_seed"]]
+        kept = budget["chosen_budget"]
+        source = (
+            run.policy("baseline", 0, "push_buttons")
+            if kept == 0
+            else (run.budget_candidates("lambda_10_constrained", 0, "push_buttons") / f"budget_{kept:g}")
+        )
+        constrained = run.policy("lambda_10_constrained", 0, "push_buttons") / "model.safetensors"
+        assert constrained.read_bytes() == (source / "model.safetensors").read_bytes()
+        assert summary["constrained_budget"]["push_buttons"] == {"0": kept}
+        assert (report / "constrained_budget.md").exists()
 
     # resuming does not redo finished work
     stamp = run.policy("baseline", 0, "push_buttons") / "model.safetensors"

@@ -484,6 +484,8 @@ def collect(config: CollectConfig, command: str = "") -> dict:
             info["complete"] = False  # files were missing or damaged: regenerating them
             _write_info(info_path, info)
         done_eps = total_eps - sum(e - s for _, s, e in pending)
+        # Longest tasks' shards first, so that the last shard left to a worker is a short one.
+        pending = sorted(pending, key=lambda s: -task_class(s[0]).rlbench_keyframes * (s[2] - s[1]))
         jobs = [(config, *s) for s in pending]
         start_time = time.perf_counter()
         steps = 0

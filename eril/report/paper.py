@@ -568,6 +568,44 @@ def selection_section(ctx: ReportContext) -> str:
     )
 
 
+def budget_section(ctx: ReportContext) -> str:
+    """The constrained formulation's budget per task (eril.finetune.budget): each budget tried, its
+    validation success next to the baseline's on the same scenes, and the one kept."""
+    name = layout.formulation_variant(ctx.config.main_lambda, layout.CONSTRAINED)
+    rows, episodes = [], None
+    for task in ctx.tasks:
+        for s in range(getattr(ctx.config, "train_seeds", 1)):
+            path = ctx.run.budget_candidates(name, s, task) / "selection.json"
+            if not path.exists():
+                continue
+            r = json.loads(path.read_text())
+            episodes = r["key"]["episodes"]
+            tried = ", ".join(f"{t['budget']:g}: {100 * t['validation_success']:.0f}" for t in r["tried"])
+            chosen = "baseline kept" if r["chosen_budget"] == 0 else f"{r['chosen_budget']:g}"
+            rows.append([paper_name(task), s, 100 * r["pretrained_validation_success"], tried, chosen])
+            ctx.summary.setdefault("constrained_budget", {}).setdefault(task, {})[s] = r["chosen_budget"]
+    if not rows:
+        return ""
+    md = _write(
+        ctx,
+        "constrained_budget",
+        "Success-constrained budget of the constrained formulation",
+        ["Task", "seed", "baseline val. success [%]", "budget: val. success [%]", "kept"],
+        rows,
+        f"Budgets tried loosest first, each fine-tuned policy rolled out on {episodes} validation scenes "
+        "(no evaluation's); the first within the tolerance of the baseline's success was kept.",
+        "tab:constrained_budget",
+        0,
+    )
+    tolerance = 100 * getattr(ctx.config, "budget_tolerance", 0.05)
+    return md + (
+        f"\nEach budget bounds L_task at (1 + budget) x the pretrained policy's. Tried loosest first on "
+        f"{episodes} validation scenes per task; the first whose success is at least the baseline's minus "
+        f"{tolerance:g} points was kept, else the baseline itself (the energy term not applied). Table 2's "
+        "constrained row is that policy.\n"
+    )
+
+
 def finetune_outcome_section(ctx: ReportContext) -> str:
     """How far fine-tuning moved each variant from the pretrained policy, from the checkpoints'
     records: a fine-tuning whose validation L_total never beat the pretrained policy's keeps the
@@ -725,6 +763,7 @@ def write_report(config, root: Path, timings: dict) -> Path:
         selection_section(ctx),
         table2_main(ctx),
         formulations_table(ctx),
+        budget_section(ctx),
         finetune_outcome_section(ctx),
         table3_filtering(ctx),
         lambda_table(ctx),
