@@ -647,8 +647,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--set",
         action="append",
         metavar="NAME=VALUE",
-        help="override a top-level setting of eril/reproduce.py's ReproduceConfig, VALUE as JSON "
-        "(repeatable), e.g. --set eval_episodes=50 --set 'lambdas=[0, 10]'",
+        help="override a setting of eril/reproduce.py's ReproduceConfig, VALUE as JSON (repeatable), "
+        "e.g. --set eval_episodes=50 --set 'lambdas=[0, 10]' --set finetune.max_epochs=300",
     )
     rep.set_defaults(func=_cmd_reproduce)
     cmp = sub.add_parser(

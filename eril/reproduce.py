@@ -107,6 +107,20 @@ from eril.predictor.run import train_task_predictor
 from eril.predictor.train import PredictorConfig, task_rows
 from eril.tasks.registry import TASK_NAMES, task_class
 
+# The quick run's tasks: 6 of the 12, 31 of their 79 RLBench keyframes (training and collection
+# cost grow with keyframes), the long-horizon put_item_in_drawer among them. All 12 at 20 demos
+# took 13 min on 2 idle cores (collection 3 min, training 6.7, evaluation 3.2), and 12 demos,
+# which fit 10 minutes no better, left half the tasks at 0 % success: a smoke test that
+# exercises nothing. ``--tasks all`` runs the quick schedule on every task.
+QUICK_TASKS = (
+    "open_drawer",
+    "push_buttons",
+    "put_item_in_drawer",
+    "reach_and_drag",
+    "sweep_to_dustpan_of_size",
+    "turn_tap",
+)
+
 
 def _has_field(cls, name: str) -> bool:
     return any(f.name == name for f in fields(cls))
@@ -154,9 +168,11 @@ class ReproduceConfig:
     seed: int = 0
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     bc: BCConfig = field(default_factory=BCConfig)
-    # Patience 20 (the command's default is 40): half the epochs after the last improvement. Measured
-    # at seed 0, almost every fine-tuning improved its validation L_total for 100-160 epochs first.
-    finetune: FinetuneConfig = field(default_factory=lambda: FinetuneConfig(patience=20))
+    # Patience 20 (the command's default is 40) and at most 60 epochs (300): measured over the 88
+    # fine-tunings of the seed-0 full run (internal-features ones aside), which ran 90 epochs on
+    # average (median best epoch 41), 60 epochs keep 84 % of their validation L_total improvement
+    # (80: 89 %, 40: 79 %) at 53 % of their cost. Fine-tuning was 60 % of the training stage.
+    finetune: FinetuneConfig = field(default_factory=lambda: FinetuneConfig(patience=20, max_epochs=60))
 
     def __post_init__(self) -> None:
         names = (
@@ -189,14 +205,15 @@ class ReproduceConfig:
         return ReproduceConfig(
             out=out,
             quick=True,
-            demos=12,
+            tasks=list(QUICK_TASKS),
+            demos=20,
             eval_episodes=4,
             train_seeds=1,
             side_episodes=2,
             lambdas=[0.0, 10.0],
             policy=policy,
             counterfactuals=1,
-            data_efficiency=[6, 12],
+            data_efficiency=[10, 20],
             data_efficiency_episodes=2,
             # No baseline selection at one training seed; the constrained budget's validation
             # rollouts: 4 scenes per budget, two budgets.
@@ -207,35 +224,32 @@ class ReproduceConfig:
             predictor=PredictorConfig(max_epochs=400, patience=100),
             # A policy trained on a time budget (the visual one) gets 3 minutes here.
             bc=BCConfig(max_epochs=300, patience=60, max_minutes=_quick_minutes(policy)),
-            finetune=FinetuneConfig(max_epochs=60, patience=20),
+            finetune=FinetuneConfig(max_epochs=40, patience=15),
         )
 
     def with_overrides(self, assignments: list[str]) -> ReproduceConfig:
         """A copy with ``NAME=VALUE`` settings (VALUE is JSON: ``eval_episodes=50``, ``lambdas=[0, 10]``,
-        ``formulations=["fixed"]``); only top-level numbers, strings and lists of them."""
-        changes = {}
-        settable = {f.name: f for f in fields(self) if f.name not in ("predictor", "bc", "finetune")}
+        ``formulations=["fixed"]``); numbers, strings and lists of them, at the top level or in the
+        stages' settings as ``predictor.NAME``, ``bc.NAME``, ``finetune.NAME`` (``finetune.max_epochs=300``)."""
+        sections = ("predictor", "bc", "finetune")
+        changes: dict = {}
+        nested: dict[str, dict] = {name: {} for name in sections}
+        top = {f.name for f in fields(self) if f.name not in sections}
         for assignment in assignments:
             name, sep, text = assignment.partition("=")
             name = name.strip()
-            if not sep or name not in settable:
-                raise ErilError(f"--set {assignment!r}: expected NAME=VALUE with NAME one of {sorted(settable)}")
-            try:
-                value = json.loads(text)
-            except json.JSONDecodeError:
-                value = text  # a bare string: --set out=runs/x
-            current = getattr(self, name)
-            if (
-                isinstance(current, bool) != isinstance(value, bool)
-                or (isinstance(current, (int, float)) and not isinstance(value, (int, float)))
-                or (isinstance(current, list) and not isinstance(value, list))
-            ):
-                raise ErilError(f"--set {name}: {value!r} is not a {type(current).__name__} like {current!r}")
-            if isinstance(current, int) and not isinstance(current, bool) and isinstance(value, float):
-                if not value.is_integer():
-                    raise ErilError(f"--set {name}: {value!r} must be an integer")
-                value = int(value)
-            changes[name] = value
+            section, dot, inner = name.partition(".")
+            owner = getattr(self, section) if dot and section in sections else self
+            settable = {f.name for f in fields(owner)} if owner is not self else top
+            key = inner if owner is not self else name
+            if not sep or key not in settable:
+                choices = sorted(top) + [f"{sec}.NAME" for sec in sections]
+                raise ErilError(f"--set {assignment!r}: expected NAME=VALUE with NAME one of {choices}")
+            value = _checked_value(name, text, getattr(owner, key))
+            (changes if owner is self else nested[section])[key] = value
+        for section, values in nested.items():
+            if values:
+                changes[section] = replace(getattr(self, section), **values)
         return replace(self, **changes) if changes else self
 
     def bc_config(self, train_seed: int) -> BCConfig:
@@ -246,6 +260,25 @@ class ReproduceConfig:
                 raise ErilError("this eril's behaviour cloning has one built-in policy: leave out --policy")
             bc = replace(bc, policy=self.policy)
         return bc
+
+
+def _checked_value(name: str, text: str, current):
+    """``text`` read as JSON (a bare string stays a string) and checked against ``current``'s type."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = text  # a bare string: --set out=runs/x
+    if (
+        isinstance(current, bool) != isinstance(value, bool)
+        or (isinstance(current, (int, float)) and not isinstance(value, (int, float)))
+        or (isinstance(current, list) and not isinstance(value, list))
+    ):
+        raise ErilError(f"--set {name}: {value!r} is not a {type(current).__name__} like {current!r}")
+    if isinstance(current, int) and not isinstance(current, bool) and isinstance(value, float):
+        if not value.is_integer():
+            raise ErilError(f"--set {name}: {value!r} must be an integer")
+        value = int(value)
+    return value
 
 
 def _quick_minutes(policy: str | None) -> float | None:

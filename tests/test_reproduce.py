@@ -197,6 +197,10 @@ def test_settings_are_overridden_from_the_command_line_with_checked_types():
     config = ReproduceConfig().with_overrides(["lambdas=[0.0, 10.0]", "eval_episodes=50", "data_efficiency=[100]"])
     assert config.lambdas == [0.0, 10.0] and config.eval_episodes == 50 and config.data_efficiency == [100]
     assert set(variants(config)) >= {"baseline", "lambda_0", "lambda_10"} and "lambda_5" not in variants(config)
+    # a stage's setting (a resumed run keeps the fine-tuning schedule it was started with)
+    nested = ReproduceConfig().with_overrides(["finetune.max_epochs=300", "predictor.lr=0.001"])
+    assert nested.finetune.max_epochs == 300 and nested.finetune.patience == ReproduceConfig().finetune.patience
+    assert nested.predictor.lr == 0.001
     for bad, message in [
         ("nope=1", "NAME one of"),
         ("eval_episodes", "NAME one of"),
@@ -204,6 +208,9 @@ def test_settings_are_overridden_from_the_command_line_with_checked_types():
         ("eval_episodes=1.5", "must be an integer"),
         ('eval_episodes="many"', "not a int"),
         ("train_seeds=0", "at least 1"),
+        ("finetune.nope=1", "NAME one of"),
+        ("finetune.max_epochs=0", "at least 1"),
+        ("bc.lr=[1]", "not a float"),
     ]:
         with pytest.raises(ErilError, match=message):
             ReproduceConfig().with_overrides([bad])
