@@ -32,8 +32,13 @@ class ResumeError(ErilError):
     """An existing output was made from other inputs or settings than the ones asked for now.
 
     Resuming would keep (or mix in) a result that does not belong to this command; the message
-    says what differs and how to retrain (``--overwrite``) or where else to write.
+    says what differs and how to retrain (``--overwrite``) or where else to write. ``reason``:
+    what differs, without the advice (a caller with other options gives its own).
     """
+
+    def __init__(self, message: str, reason: str = ""):
+        super().__init__(message)
+        self.reason = reason or message
 
 
 class ConfigError(ErilError, ValueError):

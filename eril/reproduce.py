@@ -92,7 +92,7 @@ from eril.data.collect import CollectConfig, collect
 from eril.data.dataset import load_key_actions
 from eril.data.filtering import filter_dataset
 from eril.data.schema import read_info
-from eril.errors import ErilError
+from eril.errors import ErilError, ResumeError
 from eril.finetune.finetune import FinetuneConfig
 from eril.finetune.run import finetune_task
 from eril.layout import RunLayout
@@ -433,9 +433,21 @@ def data_efficiency_points(config: ReproduceConfig) -> list[int]:
 
 def train_task(job: tuple[ReproduceConfig, str]) -> str:
     """Every model of one task: predictors, the baseline policies, the fine-tuned variants."""
+    try:
+        return _train_task(*job)
+    except ResumeError as e:
+        # A checkpoint of this run made by other settings or another eril (a resume key changed):
+        # reproduce has no --overwrite; moving that one checkpoint away retrains just it.
+        raise ResumeError(
+            f"{e.reason}. Move that checkpoint's directory out of the run (or delete it) and run the same "
+            "command again: only it is retrained, the run keeps everything else",
+            e.reason,
+        ) from None
+
+
+def _train_task(config: ReproduceConfig, task: str) -> str:
     import torch
 
-    config, task = job
     torch.set_num_threads(1)
     run = RunLayout(config.out)
     info = read_info(run.dataset)

@@ -164,7 +164,5 @@ def check_or_retrain(directory: str | Path, expected: dict, overwrite: bool = Fa
     diffs = _differences(meta, expected)
     if not diffs:
         return True
-    raise ResumeError(
-        f"{directory / 'config.json'} was made from other inputs or settings: {'; '.join(diffs)}. "
-        "Pass --overwrite to retrain it, or write into another --out"
-    )
+    reason = f"{directory / 'config.json'} was made from other inputs or settings: {'; '.join(diffs)}"
+    raise ResumeError(f"{reason}. Pass --overwrite to retrain it, or write into another --out", reason)

@@ -7,7 +7,7 @@ from dataclasses import replace
 import pytest
 
 from eril import layout
-from eril.errors import ErilError
+from eril.errors import ErilError, ResumeError
 from eril.finetune.finetune import FinetuneConfig
 from eril.layout import RunLayout
 from eril.policy.train import BCConfig
@@ -154,6 +154,14 @@ def test_reproduce_end_to_end(tmp_path):
     timings = json.loads((run.root / "timings.json").read_text())
     assert timings["invocations"] == 2 and {"collect_s", "train_s", "evaluate_s"} <= set(timings["totals"])
     assert "All 2 invocation(s)" in (report / "README.md").read_text()
+
+    # a checkpoint made by other settings (an older eril's resume key) is refused with what to do
+    tuned = run.policy("lambda_10", 0, "push_buttons") / "config.json"
+    meta = json.loads(tuned.read_text())
+    meta["finetune_config"]["lr"] = 0.5
+    tuned.write_text(json.dumps(meta))
+    with pytest.raises(ResumeError, match="Move that checkpoint's directory out of the run"):
+        reproduce(config, log=lambda *_: None)
 
     # the quick run's report is labelled a smoke test and claims no reduction
     quick = write_report(replace(config, quick=True), run.root, {})
