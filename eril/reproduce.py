@@ -28,6 +28,14 @@ fine-tuned from the selected baseline with fine-tuning seed s, so the fine-tuned
 intervals hold fine-tuning noise and the comparison is against the policy one would actually
 regularise (the paper fine-tunes one pretrained RVT-2).
 
+The constrained formulation's budget is selected the same way (:mod:`eril.finetune.budget`):
+budgets 0.5, 0.2, 0.05 tried loosest first, each fine-tuned policy rolled out on the same 20
+validation scenes, the first within 5 points of the baseline's validation success kept, else
+the baseline itself. Measured at seed 0 (11 tasks): 0.5 kept on put_item_in_drawer, 0.2 on
+open_drawer, 0.05 on close_jar, light_bulb_in and stack_cups; no budget kept success on the
+other 6 (push_buttons, reach_and_drag, place_wine: 0-10 % even at 0.05), whose constrained
+policy is therefore the baseline. The rollouts cost 20 episodes per budget tried.
+
 The main comparisons (baseline, lambda = 0, the main lambda with each fine-tuning
 formulation) have ``train_seeds`` = 3 seeds x ``eval_episodes`` = 34 episodes = 102 episodes
 per task and variant. The 95 % half-width of the 12-task average success from evaluation
