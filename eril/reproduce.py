@@ -69,21 +69,24 @@ Measured on 2026-12-17, full run at seed 0 (2 cores, object-frame baseline):
   stack_blocks 4.7 min), 13 fine-tunings 16 min: 26 min for the task, about 2.2 min per
   keyframe, i.e. about 87 min for the 79 keyframes of the 12 tasks on 2 workers. Fine-tuning
   is 60 % of training.
-- So the protocol above needs about 3 h (collection 40 + training 90 + evaluation 30-40 min):
+- The finished run (6 invocations, the restarts' lost work included): collection 43.5 min,
+  training 121 min, evaluation 48 min (5,616 episodes, 117 episodes/min, partly beside another
+  job): 3.55 h. Fine-tuning is now capped at 60 epochs (about half its cost, see ``finetune``
+  below); with it the estimate is collection 40 + training 65 + evaluation 45 min, still over 2 h.
+- So the protocol above needed about 3 h (collection 40 + training 90 + evaluation 30-40 min):
   over the 2-hour budget. Cutting to it needs fine-tuning at about half its cost (fewer epochs
   or fewer fine-tuned variants) as well as the cuts already made (2 counterfactuals, 2
   selection candidates, the predictor's 3x shorter schedule, formulations on one seed).
   ``--set`` overrides any of these settings for one run (``--set 'lambdas=[0.0, 10.0]' --set
   'data_efficiency=[100]'`` drops the sweep and the data-efficiency curve).
 
-Quick run: 1 training seed, 4 episodes x 12 tasks per main variant,
-2 for the sweep and ablations, the data-efficiency points 10 and 20 demos at 2 episodes: 384
-episodes. Measured: 20.3 min wall on this machine while other jobs held it at 3-4x its
-cores (the run got 0.7 of one core); 858 CPU s in all (collection 489 s, training 569 s,
-evaluation 151 s wall, 143 episodes/min even so); a second run at load 3-4 (it got one of
-the two cores): 13.4 min wall, 830 CPU s (collection 212 s, training 412 s, evaluation 176 s,
-123 episodes/min). On 2 free cores that is about 7-8 min. Its
-figures are a smoke test, and the report says so.
+Quick run: 6 of the 12 tasks (``QUICK_TASKS``), 20 demos each with 1 counterfactual per key
+action, 1 training seed, 4 episodes per task per main variant, 2 for the ablations, the
+data-efficiency points 10 and 20 demos at 2 episodes, the constrained budget chosen from 0.5
+and 0.1 on 4 validation scenes. Measured on 2 idle cores (2026-12-17): 6 min 38 s wall
+(collection 89 s, training 202 s, evaluation 95 s), 0.68 GB peak memory. All 12 tasks at 12
+demos took 13 min (collection 179 s, training 404 s, evaluation 190 s) and left half of them at
+0 % success. Its figures are a smoke test, and the report says so.
 """
 
 from __future__ import annotations
