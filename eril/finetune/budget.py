@@ -92,7 +92,8 @@ def select_budget(
             policy, _ = load_policy(where)
             success = validation_success(policy, task, episodes, seed=seed)
             tried.append({"budget": budget, "validation_success": success, "checkpoint": where.name})
-            if success >= pretrained_success - tolerance:
+            # (a hair of slack: 14 / 20 against 15 / 20 - 0.05 must not fail on rounding)
+            if success >= pretrained_success - tolerance - 1e-9:
                 chosen = budget
                 break
         record = {
