@@ -91,6 +91,7 @@ def test_reproduce_end_to_end(tmp_path):
     ):
         assert (report / f"{name}.md").exists() and (report / f"{name}.tex").exists(), name
     assert "| push_buttons | position " in (report / "headroom_detail.md").read_text()
+    assert "| Push Buttons | " in (report / "formulations_detail.md").read_text()
     assert (report / "lambda_sensitivity.png").stat().st_size > 1000
     assert (report / "data_efficiency.png").stat().st_size > 1000
     readme = (report / "README.md").read_text()

@@ -322,13 +322,18 @@ def _avg_json(f: dict | None) -> dict | None:
 def formulations_table(ctx: ReportContext) -> str:
     """Every fine-tuning formulation at the main lambda, paired against the baseline and lambda = 0."""
     rows, notes, summary = [], [], {}
+    detail = {t: [paper_name(t)] for t in ctx.tasks}  # per task: each formulation's success and work
     for formulation in ctx.config.formulations:
         name = layout.formulation_variant(ctx.config.main_lambda, formulation)
         f = _figures(ctx, name)
         if f is None:
             rows.append([formulation, "not run", "-", "-", "-", "-"])
+            for t in ctx.tasks:
+                detail[t] += ["-", "-"]
             continue
         vs_base, vs_ctrl = ctx.compare(layout.BASELINE, name), ctx.compare(ctx.control, name)
+        for t in ctx.tasks:
+            detail[t] += [cell(f["per_task"][t]["success"]), _paired_pct(vs_base, t)]
         n_seeds = len(ctx.evals(name))
         rows.append(
             [formulation, str(n_seeds), cell(f["success"]), cell(f["work"]), _paired_pct(vs_base), _paired_pct(vs_ctrl)]
@@ -341,6 +346,8 @@ def formulations_table(ctx: ReportContext) -> str:
             "paired_vs_control": to_json(vs_ctrl["average"]) if vs_ctrl else None,
         }
     ctx.summary["formulations"] = summary
+    headers = ["Task"] + [h for f in ctx.config.formulations for h in (f"{f}: success [%]", f"{f}: work vs base [%]")]
+    (ctx.report / "formulations_detail.md").write_text(markdown_table(headers, list(detail.values()), 1))
     md = _write(
         ctx,
         "formulations",
@@ -359,7 +366,8 @@ def formulations_table(ctx: ReportContext) -> str:
         "tab:formulations",
         1,
     )
-    return md + "\n" + "\n\n".join(notes) + "\n"
+    per_task = "Per task (success, and paired work against the baseline): `formulations_detail.md`."
+    return md + "\n" + "\n\n".join(notes) + f"\n\n{per_task}\n"
 
 
 def table3_filtering(ctx: ReportContext) -> str:
