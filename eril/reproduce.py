@@ -93,7 +93,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import shutil
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -102,13 +101,13 @@ from eril import layout
 from eril.data.collect import CollectConfig, collect
 from eril.data.dataset import load_key_actions
 from eril.data.filtering import filter_dataset
-from eril.data.schema import read_info
+from eril.data.schema import read_info, write_bytes_atomic
 from eril.errors import ErilError, ResumeError
 from eril.finetune.finetune import FinetuneConfig
 from eril.finetune.run import finetune_task
 from eril.layout import RunLayout
 from eril.parallel import die_with_parent
-from eril.policy.checkpoint import load_policy
+from eril.policy.checkpoint import install_checkpoint, load_policy
 from eril.policy.data import attach_clouds, policy_batch
 from eril.policy.factory import config_class, make_config
 from eril.policy.multitask import train_multitask_policies
@@ -119,10 +118,10 @@ from eril.predictor.train import PredictorConfig, task_rows
 from eril.tasks.registry import TASK_NAMES, task_class
 
 # The quick run's tasks: 6 of the 12, 31 of their 79 RLBench keyframes (training and collection
-# cost grow with keyframes), the long-horizon put_item_in_drawer among them. All 12 at 20 demos
-# took 13 min on 2 idle cores (collection 3 min, training 6.7, evaluation 3.2), and 12 demos,
-# which fit 10 minutes no better, left half the tasks at 0 % success: a smoke test that
-# exercises nothing. ``--tasks all`` runs the quick schedule on every task.
+# cost grow with keyframes), the long-horizon put_item_in_drawer among them. All 12 tasks at 12
+# demos took 13 min on 2 idle cores (collection 3 min, training 6.7, evaluation 3.2) and left
+# half of them at 0 % success: a smoke test that exercises nothing. ``--tasks all`` runs the
+# quick schedule on every task.
 QUICK_TASKS = (
     "open_drawer",
     "push_buttons",
@@ -385,21 +384,10 @@ def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
             "chosen_seed": chosen,
             "candidate_sha256": digests,
         }
-        record_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = record_path.with_name(record_path.name + ".tmp")
-        tmp.write_text(json.dumps(record, indent=2))
-        tmp.replace(record_path)
+        write_bytes_atomic(json.dumps(record, indent=2).encode(), record_path)
     chosen = int(record["chosen_seed"])
-    source = run.policy(layout.CANDIDATE, chosen, task)
     for s in range(config.train_seeds):
-        target = run.policy(layout.BASELINE, s, task)
-        if target.exists() and checkpoint_digest(target) == digests[chosen]:
-            continue
-        tmp = target.with_name(target.name + ".tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(source, tmp)
-        shutil.rmtree(target, ignore_errors=True)
-        tmp.rename(target)
+        install_checkpoint(run.policy(layout.CANDIDATE, chosen, task), run.policy(layout.BASELINE, s, task))
     return chosen
 
 

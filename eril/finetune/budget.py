@@ -21,14 +21,14 @@ chooses the same budget; the record says what was measured.
 from __future__ import annotations
 
 import json
-import shutil
 from dataclasses import asdict, replace
 from pathlib import Path
 
+from eril.data.schema import write_bytes_atomic
 from eril.errors import ConfigError
 from eril.finetune.finetune import FinetuneConfig
 from eril.finetune.run import checkpoint_digest, finetune_task
-from eril.policy.checkpoint import load_policy
+from eril.policy.checkpoint import install_checkpoint, load_policy
 from eril.policy.selection import validation_success
 
 PRETRAINED = 0.0  # the "budget" recorded when no budget kept success: the pretrained policy
@@ -102,16 +102,7 @@ def select_budget(
             "tried": tried,
             "chosen_budget": chosen,
         }
-        candidates.mkdir(parents=True, exist_ok=True)
-        tmp = record_path.with_name(record_path.name + ".tmp")
-        tmp.write_text(json.dumps(record, indent=2))
-        tmp.replace(record_path)
+        write_bytes_atomic(json.dumps(record, indent=2).encode(), record_path)
     chosen = record["chosen_budget"]
-    source = pretrained if chosen == PRETRAINED else candidates / f"budget_{chosen:g}"
-    if not (directory.exists() and checkpoint_digest(directory) == checkpoint_digest(source)):
-        tmp = directory.with_name(directory.name + ".tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(source, tmp)
-        shutil.rmtree(directory, ignore_errors=True)
-        tmp.rename(directory)
+    install_checkpoint(pretrained if chosen == PRETRAINED else candidates / f"budget_{chosen:g}", directory)
     return record

@@ -8,6 +8,7 @@ into a "0 % success" figure).
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import torch
@@ -97,3 +98,19 @@ def load_policy(directory: str | Path, task: str | None = None) -> tuple[Keyfram
         ) from exc
     policy.eval()
     return policy, meta
+
+
+def install_checkpoint(source: str | Path, target: str | Path) -> None:
+    """Copy the checkpoint directory ``source`` to ``target`` (whole or not at all: a temporary
+    copy renamed), unless ``target`` already holds the same weights and config."""
+    source, target = Path(source), Path(target)
+    names = ("model.safetensors", "config.json")
+    if target.exists() and all(
+        (target / n).is_file() and (target / n).read_bytes() == (source / n).read_bytes() for n in names
+    ):
+        return
+    tmp = target.with_name(target.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(source, tmp)
+    shutil.rmtree(target, ignore_errors=True)
+    tmp.rename(target)

@@ -579,6 +579,8 @@ def selection_section(ctx: ReportContext) -> str:
 def budget_section(ctx: ReportContext) -> str:
     """The constrained formulation's budget per task (eril.finetune.budget): each budget tried, its
     validation success next to the baseline's on the same scenes, and the one kept."""
+    from eril.finetune.budget import PRETRAINED
+
     name = layout.formulation_variant(ctx.config.main_lambda, layout.CONSTRAINED)
     rows, episodes = [], None
     for task in ctx.tasks:
@@ -589,7 +591,7 @@ def budget_section(ctx: ReportContext) -> str:
             r = json.loads(path.read_text())
             episodes = r["key"]["episodes"]
             tried = ", ".join(f"{t['budget']:g}: {100 * t['validation_success']:.0f}" for t in r["tried"])
-            chosen = "baseline kept" if r["chosen_budget"] == 0 else f"{r['chosen_budget']:g}"
+            chosen = "baseline kept" if r["chosen_budget"] == PRETRAINED else f"{r['chosen_budget']:g}"
             rows.append([paper_name(task), s, 100 * r["pretrained_validation_success"], tried, chosen])
             ctx.summary.setdefault("constrained_budget", {}).setdefault(task, {})[s] = r["chosen_budget"]
     if not rows:
