@@ -15,11 +15,12 @@ V validation rollouts", and compare it with its candidates on the evaluation sce
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
+from eril.data.schema import write_bytes_atomic
 from eril.errors import ErilError
 from eril.policy.base import KeyframePolicy
+from eril.policy.checkpoint import install_checkpoint
 from eril.report.tables import markdown_table, paper_name
 
 VALIDATION_SEED_OFFSET = 10_000_000
@@ -64,10 +65,8 @@ def select_policies(
             success[task].append(float(info["per_task"][task]["pc_success"]))
     chosen = {t: max(range(len(candidates)), key=lambda i, t=t: (success[t][i], -i)) for t in tasks}
     for task, i in chosen.items():
-        target = out / task
-        if target.exists():
-            shutil.rmtree(target)
-        shutil.copytree(Path(candidates[i]) / task, target)
+        # Whole or not at all: an interrupted selection never leaves a half-copied policy.
+        install_checkpoint(Path(candidates[i]) / task, out / task)
     record = {
         "candidates": [str(Path(c).resolve()) for c in candidates],
         "validation_episodes": episodes,
@@ -75,7 +74,7 @@ def select_policies(
         "validation_success": success,
         "chosen": chosen,
     }
-    (out / "selection.json").write_text(json.dumps(record, indent=2))
+    write_bytes_atomic(json.dumps(record, indent=2).encode(), out / "selection.json")
     headers = ["Task", *[f"candidate {i} [%]" for i in range(len(candidates))], "chosen"]
     rows = [[paper_name(t), *success[t], chosen[t]] for t in tasks]
     table = markdown_table(headers, rows, digits=1)
