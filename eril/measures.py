@@ -192,9 +192,7 @@ class CopperLossModel:
 
     def __post_init__(self) -> None:
         if min(self.resistance_ohm) < 0 or min(self.torque_constant_Nm_per_A) <= 0:
-            raise ConfigError(
-                f"copper-loss constants: resistances must be >= 0 and torque constants > 0, got {self}"
-            )
+            raise ConfigError(f"copper-loss constants: resistances must be >= 0 and torque constants > 0, got {self}")
 
 
 @measure(

@@ -94,6 +94,7 @@ class FinetuneConfig:
             if not 0 <= getattr(self, name) < 1:
                 raise ConfigError(f"fine-tuning {name} must be in [0, 1), got {getattr(self, name)!r}")
 
+
 def work_range_per_k(rows: pd.DataFrame, max_k: int, label: str = "action_work") -> tuple[torch.Tensor, torch.Tensor]:
     """E_min[k], E_max[k] [J]: the measured range of the ``label`` column for each key-action index
     (all executions)."""

@@ -111,6 +111,7 @@ def tensors(
     rows: pd.DataFrame, task_index: dict[str, int] | None = None, label: str = "action_work"
 ) -> tuple[torch.Tensor, ...]:
     """(state, action, k, work, task_id) tensors of a set of key actions; ``work`` is the ``label`` column [J]."""
+
     def stack(column: str, dim: int) -> torch.Tensor:
         values = rows[column].to_numpy()
         array = np.stack(values) if len(values) else np.zeros((0, dim))

@@ -119,7 +119,7 @@ def agreement_section(frame: pd.DataFrame, out: str | Path | None = None, title_
         f"## Energy measures: rank agreement with the paper's work{title_suffix}\n\n"
         + markdown_table(headers, rows, digits=2)
         + "\nSpearman rho over the successful demos' own key actions of each task (1: the measures order the "
-        "key actions alike, so lowering one lowers the other; \"-\": the measure is constant in that task). "
+        'key actions alike, so lowering one lowers the other; "-": the measure is constant in that task). '
         "copper_loss uses assumed motor constants (see eril/measures.py).\n\n"
         "Every pair, rho averaged over tasks:\n\n" + markdown_table(["", *names], m_rows, digits=2)
     )

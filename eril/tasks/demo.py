@@ -30,7 +30,6 @@ from eril.tasks.registry import make_task
 MAX_ATTEMPTS = 10
 
 
-
 class _CallbackFailed(Exception):
     """A caller's ``before_action`` hook raised: its exception is the cause, re-raised as it is."""
 

@@ -351,3 +351,49 @@ def test_a_corrupt_training_state_is_ignored_and_training_starts_again(rows, tas
     _, record = train_policy(rows, policy_config_for(TASK, task_info, config), config, state_path=state)
     assert len(record["history"]["val_loss"]) == 2
     assert "ignoring the unreadable training state" in capsys.readouterr().out
+
+
+def test_held_frames_put_the_held_object_where_the_frame_says_however_it_sits_in_the_hand():
+    from eril.data.schema import STATE_DIM
+
+    pose = ("x", "y", "z", "qw", "qx", "qy", "qz")
+    names = [f"{body}.{c}" for body in ("task_root", "bottle", "cup") for c in pose]
+    config = make_config("object_frame", task="t", num_variations=1, task_state_names=names, held_frames=True)
+    policy = make_policy(config).eval()
+    assert {"world+held", "task_root+held", "bottle+held", "cup+held"} <= set(policy.frame_names)
+    assert not any(n.startswith("tcp") and n.endswith("+held") for n in policy.frame_names)
+    assert "world+held" not in make_policy(dataclasses.replace(config, held_frames=False)).frame_names
+    # A network that predicts zero offsets everywhere and turns the hand as the TCP's full frame
+    # (rotation score): every held frame's object target is its origin, reached with the TCP's
+    # rotation kept.
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.zero_()
+        tcp_full = policy.frame_names.index("tcp(full)")
+        policy.score_net[0].weight[0, tcp_full] = 5.0
+        policy.score_net[2].weight[1, 0] = 1.0
+    yaw = 0.7
+    robot = torch.zeros(2, STATE_DIM)
+    robot[:, 14:17] = torch.tensor([[0.4, 0.1, 1.0], [0.3, -0.2, 0.9]])
+    robot[:, 17:21] = torch.tensor([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])  # xyzw
+    task = torch.zeros(2, len(names))
+    task[:, 3] = task[:, 10] = task[:, 17] = 1.0  # identity quaternions (wxyz)
+    task[:, 7:10] = robot[:, 14:17] + torch.tensor([[0.01, -0.02, -0.2], [0.0, 0.03, -0.21]])  # bottle: in the hand
+    task[:, 14:17] = torch.tensor([[0.6, 0.3, 0.8], [0.0, 0.4, 0.8]])  # cup: far away
+    frames = policy.frame_predictions(
+        {"robot_state": robot, "task_state": task, "k": torch.zeros(2), "variation": torch.zeros(2)}
+    )
+    active = policy.active_frame_names
+    tcp_rot = quat_xyzw_to_matrix(robot[:, 17:21])
+    in_hand = torch.einsum("bji,bj->bi", tcp_rot, task[:, 7:10] - robot[:, 14:17])  # bottle in the TCP frame
+    for name, origin in (("world+held", torch.zeros(2, 3)), ("cup+held", task[:, 14:17])):
+        tcp_target = frames["position"][:, active.index(name)]
+        # Executed with the TCP's rotation, the hand carries the bottle exactly to the frame's origin.
+        assert torch.allclose(tcp_target + torch.einsum("bij,bj->bi", tcp_rot, in_hand), origin, atol=1e-5)
+        assert torch.allclose(frames["base"]["position"][:, active.index(name)], tcp_target, atol=1e-6)
+    assert torch.allclose(frames["position"][:, active.index("world")], torch.zeros(2, 3))  # not held: the TCP there
+    # The held body's own held frame is its plain frame: "the bottle 5 cm up in its own frame" is
+    # a TCP offset, not a place for the bottle.
+    bottle = frames["position"][:, active.index("bottle")]
+    assert torch.allclose(frames["position"][:, active.index("bottle+held")], bottle)
+    assert torch.allclose(bottle, task[:, 7:10])

@@ -13,6 +13,8 @@ IMPLEMENTED = [n for n in TASK_NAMES if importlib.util.find_spec(f"eril.tasks.{n
 
 def test_all_twelve_tasks_exist():
     assert IMPLEMENTED == list(TASK_NAMES)
+
+
 SEEDS = (0, 1, 2)
 
 

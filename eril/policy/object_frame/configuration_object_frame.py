@@ -29,6 +29,9 @@ class ObjectFrameConfig(PolicyConfig):
     # 52.9 / 73.5 / 55.9 %, no better than without (61 % at seed 0 on another dataset): the demo
     # leaves the radial yaw in 55 % of scenes, to clear the other jar.
     radial_frames: bool = False
+    # Also offer, for the world, the task root and every body and point, a "held" frame that
+    # places the held object rather than the TCP (see ObjectFramePolicy._held_offset).
+    held_frames: bool = False
     residual_bound: float = 0.5  # the scene's correction stays within this (offset units: 5 cm; 6-D rotation)
     residual_penalty: float = 1.0  # L1 weight on the scene-dependent part of the offsets (units: 0.1 m)
     position_scale: float = 0.01  # m: a position error this large costs 1

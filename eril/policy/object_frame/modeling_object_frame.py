@@ -148,24 +148,33 @@ class ObjectFramePolicy(KeyframePolicy):
         # (upright) suit objects standing on the table; "full" frames turn with the object's or
         # the TCP's whole orientation ("5 cm further along the gripper's approach", "the neck of a
         # lying bottle").
-        frames: list[tuple[str, int, str, float, bool]] = [
-            ("world", -1, "", 0.0, False),
-            ("tcp", -1, "", 0.0, False),
-            ("tcp", -1, "", 0.0, True),
+        frames: list[tuple[str, int, str, float, bool, bool]] = [
+            ("world", -1, "", 0.0, False, False),
+            ("tcp", -1, "", 0.0, False, False),
+            ("tcp", -1, "", 0.0, True, False),
         ]
         for i, name in enumerate(self.pose_names):
-            frames.append(("pose", i, "", 0.0, False))
+            frames.append(("pose", i, "", 0.0, False, False))
             symmetry = config.symmetries.get(name)
             if symmetry is not None and (symmetry == 0.0 or symmetry < TWO_PI - 1e-6):
-                frames.append(("pose", i, "tcp", float(symmetry), False))
+                frames.append(("pose", i, "tcp", float(symmetry), False, False))
                 if self.root >= 0 and i != self.root:
-                    frames.append(("pose", i, "root", float(symmetry), False))
+                    frames.append(("pose", i, "root", float(symmetry), False, False))
                 if config.radial_frames:
-                    frames.append(("pose", i, "radial", float(symmetry), False))
+                    frames.append(("pose", i, "radial", float(symmetry), False, False))
             elif i != self.root:
-                frames.append(("pose", i, "", 0.0, True))
+                frames.append(("pose", i, "", 0.0, True, False))
         for i in range(len(self.point_names)):
-            frames.append(("point", i, "", 0.0, False))
+            frames.append(("point", i, "", 0.0, False, False))
+        # Held variants: the frame's prediction is where the held object goes, and the TCP target
+        # follows from how the object sits in the hand now (see _held_offset).
+        self.held_bodies = [i for i in range(len(self.pose_names)) if i != self.root]
+        if config.held_frames and self.held_bodies:
+            frames += [
+                (k, i, "", 0.0, False, True)
+                for k, i, ref, _, full, _ in list(frames)
+                if k != "tcp" and not (ref or full)
+            ]
         self.frames = frames
         self.frame_names = [self._frame_name(f) for f in frames]
         n_frames = len(frames)
@@ -213,9 +222,17 @@ class ObjectFramePolicy(KeyframePolicy):
         # well are dropped (stack_blocks offers 28, four distractors among them), which makes
         # training and inference several times cheaper without changing what is chosen.
         self.register_buffer("frame_active", torch.ones(n_frames, dtype=torch.bool))
+        self.register_buffer("frame_held", torch.tensor([f[5] for f in frames], dtype=torch.bool), persistent=False)
+        # The body whose frame a held frame is (-1: the world, a point): while that body is the one
+        # held, "where it goes in its own frame" is a TCP offset in disguise, which the demos,
+        # whose grasps all sit alike, cannot tell from the target's true frame.
+        body = [f[1] if f[0] == "pose" and f[5] else -1 for f in frames]
+        self.register_buffer("frame_body", torch.tensor(body, dtype=torch.long), persistent=False)
 
-    def _frame_name(self, frame: tuple[str, int, str, float, bool]) -> str:
-        kind, i, reference, symmetry, full = frame
+    def _frame_name(self, frame: tuple[str, int, str, float, bool, bool]) -> str:
+        kind, i, reference, symmetry, full, held = frame
+        if held:
+            return self._frame_name((kind, i, reference, symmetry, full, False)) + "+held"
         if kind in ("world", "tcp"):
             name = kind
         else:
@@ -247,7 +264,7 @@ class ObjectFramePolicy(KeyframePolicy):
         root_yaw = body_yaw[:, self.root] if self.root >= 0 else torch.zeros_like(tcp_yaw)
         point_pos = task[:, self.point_index] if len(self.point_index) else task.new_zeros(b, 0, 3)
         origins, rotations = [], []
-        for kind, i, reference, symmetry, full in self.frames:
+        for kind, i, reference, symmetry, full, _ in self.frames:
             if kind == "world":
                 origins.append(torch.zeros_like(tcp_pos))
                 rotations.append(yaw_matrix(torch.zeros_like(tcp_yaw)))
@@ -357,6 +374,25 @@ class ObjectFramePolicy(KeyframePolicy):
         mask = (ids != self.word_embedding.padding_idx).to(self.word_embedding.weight.dtype)
         return (self.word_embedding(ids) * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1)
 
+    def _held_offset(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """d (B, 3) [m]: the TCP's offset from the held object, in the TCP's frame; and which body
+        (index into the pose bodies) that is (B,).
+
+        The held object is the body nearest the TCP (the task root aside). A held frame predicts
+        the object's target p; the TCP goes to p + R d, R its executed rotation, which puts the
+        object at p however the grasp left it in the hand (a bottle grasped 3 mm off its neck is
+        still laid 3 mm off in the slot by a TCP target fixed in the rack's frame; the scripted
+        demo corrects for it, and so does this).
+        """
+        robot, task = batch["robot_state"], batch["task_state"]
+        tcp_pos, tcp_rot = robot[:, 14:17], quat_xyzw_to_matrix(robot[:, 17:21])
+        bodies = task[:, self.pose_index[self.held_bodies]][..., 0:3]  # (B, N, 3)
+        nearest = (bodies - tcp_pos[:, None]).norm(dim=-1).argmin(dim=-1)
+        held = bodies[torch.arange(len(nearest)), nearest]
+        return torch.einsum("bji,bj->bi", tcp_rot, tcp_pos - held), self.pose_index.new_tensor(self.held_bodies)[
+            nearest
+        ]
+
     # ------------------------------------------------------------------ model
     def frame_predictions(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Every active frame's prediction: position (B, F, 3) [m, world], rotation (B, F, 3, 3),
@@ -382,6 +418,17 @@ class ObjectFramePolicy(KeyframePolicy):
         scores = self.score_net(context)
         position, rotation = place(out)
         base_position, base_rotation = place(base)
+        held = self.frame_held[active]
+        if held.any():
+            # The TCP target of a held frame uses the rotation that is executed (the best rotation
+            # frame's; detached: the position loss must not turn the hand).
+            pick = torch.arange(rotation.shape[0])
+            executed = rotation[pick, scores[..., 1].argmax(dim=-1)].detach()
+            offset, body = self._held_offset(batch)
+            # A held frame of the held body itself is its plain frame again (no shift).
+            shifted = held[None, :] & (self.frame_body[active][None, :] != body[:, None])
+            shift = torch.einsum("bij,bj->bi", executed, offset)[:, None] * shifted[..., None]
+            position, base_position = position + shift, base_position + shift
         return {
             "position": position,
             "rotation": rotation,
@@ -443,6 +490,7 @@ class ObjectFramePolicy(KeyframePolicy):
         per_frame_base = self._per_frame_loss(frames["base"], target)
         # Position (with the flags) and rotation each choose their frame.
         where = {n: per_frame[n] + per_frame_base[n] for n in ("position", "rotation", "flags")}
+
         def select(name: str, on: str) -> torch.Tensor:
             return (per_frame_base[name] if on == "base" else 0.5 * where[name]).detach()
 
