@@ -19,7 +19,8 @@ lambda sweep and the ablations (one training seed, fewer episodes) use the first
 seed 0's scenes, so they are paired with seed 0 of the main variants.
 
 The baseline is selected, as a user would deploy one: behaviour cloning with ``select_candidates``
-= 2 seeds per task, each seed rolled out on ``select_episodes`` = 20 validation scenes (seeds no
+= 2 seeds per task and seed 0 with each of ``candidate_settings`` (the object-frame policy's held
+frames), each candidate rolled out on ``select_episodes`` = 20 validation scenes (seeds no
 evaluation uses), the best kept (``selection/<task>.json``). Training seeds of one configuration
 differ by up to 80 points on a task (full run, seed 1: light_bulb_in 3 / 82 / 9 %); measured
 on 100 scenes per task, best of 3 by 20 rollouts 88.0 % [86.0, 89.7] against seed 0's 81.8 %,
@@ -168,6 +169,13 @@ class ReproduceConfig:
     # train_seeds). 2 keeps the full run in its budget: one candidate of the largest task costs
     # about 5 CPU minutes.
     select_candidates: int = 2
+    # Further candidates: behaviour-cloning seed 0 of the policy with these settings (skipped for a
+    # policy that lacks them). Held frames (eril.policy.object_frame) place a carried object by
+    # where it sits in the hand; measured at seed 0 (34 paired scenes), they take
+    # place_wine_at_rack_location 50 -> 79 %, place_shape_in_shape_sorter 18 -> 50 % and
+    # light_bulb_in 71 -> 91 %, but stack_cups 74 -> 32 % and close_jar 68 -> 50 %: a choice per
+    # task, which the validation rollouts make.
+    candidate_settings: list[dict] = field(default_factory=lambda: [{"held_frames": True}])
     # The constrained formulation's budget per task, success-constrained (eril.finetune.budget):
     # loosest first, the first whose fine-tuned policy solves at least the baseline's validation
     # success minus budget_tolerance of select_episodes validation scenes; none: the baseline is
@@ -203,6 +211,11 @@ class ReproduceConfig:
             from eril.finetune.budget import check_budgets
 
             check_budgets(self.budgets, self.budget_tolerance, max(self.select_episodes, 1))
+        if not all(isinstance(st, dict) for st in self.candidate_settings):
+            raise ErilError(
+                "reproduce: candidate_settings must be a list of policy settings (objects), "
+                f"got {self.candidate_settings!r}"
+            )
         unknown = [f for f in self.formulations if f not in layout.FORMULATIONS]
         if unknown:
             raise ErilError(f"reproduce: unknown formulations {unknown}; known: {list(layout.FORMULATIONS)}")
@@ -347,27 +360,52 @@ def finetune_config(config: ReproduceConfig, variant: Variant, train_seed: int) 
 
 
 def selects_baseline(config: ReproduceConfig) -> bool:
-    """Whether the baseline is selected from several behaviour-cloning seeds (``select_episodes``)."""
+    """Whether the baseline is selected from several behaviour-cloning candidates (``select_episodes``)."""
     multitask = config_class(config.bc_config(0).policy).multitask
-    return config.select_episodes > 0 and config.train_seeds > 1 and candidate_seeds(config) > 1 and not multitask
+    return (
+        config.select_episodes > 0 and config.train_seeds > 1 and len(baseline_candidates(config)) > 1 and not multitask
+    )
 
 
 def candidate_seeds(config: ReproduceConfig) -> int:
-    """How many behaviour-cloning seeds the baseline is selected from."""
+    """How many behaviour-cloning seeds of the default settings are candidates for the baseline."""
     return min(config.select_candidates, config.train_seeds)
+
+
+def baseline_candidates(config: ReproduceConfig) -> list[tuple[int, dict]]:
+    """(training seed, policy settings) of each baseline candidate, candidate i in
+    ``baseline_candidate/seed_<i>``: the default settings' seeds, then ``candidate_settings``
+    at seed 0 where the policy has those settings."""
+    policy_fields = set(config_class(config.bc_config(0).policy).__dataclass_fields__)
+    extra = [(0, dict(st)) for st in config.candidate_settings if st and set(st) <= policy_fields]
+    return [(s, {}) for s in range(candidate_seeds(config))] + extra
+
+
+def candidate_bc_config(config: ReproduceConfig, candidate: int) -> BCConfig:
+    """BCConfig of baseline candidate ``candidate`` (see :func:`baseline_candidates`)."""
+    seed, settings = baseline_candidates(config)[candidate]
+    bc = config.bc_config(seed)
+    return replace(bc, policy_settings={**bc.policy_settings, **settings}) if settings else bc
+
+
+def candidate_label(config: ReproduceConfig, candidate: int) -> str:
+    """ "seed 1" or "seed 0, held_frames" (a candidate's name in the report)."""
+    seed, settings = baseline_candidates(config)[candidate]
+    return ", ".join([f"seed {seed}", *(k if v is True else f"{k}={v}" for k, v in settings.items())])
 
 
 def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
     """Copy the candidate seed that solves most validation scenes to ``baseline`` under every seed.
 
     Validation scenes: :data:`eril.policy.selection.VALIDATION_SEED_OFFSET` (never an evaluation's
-    or a demo's). Ties go to the earlier seed. Deterministic (rollouts are), so a rerun after a
-    kill chooses the same seed; ``selection/<task>.json`` records it. Returns the chosen seed.
+    or a demo's). Ties go to the earlier candidate. Deterministic (rollouts are), so a rerun after a
+    kill chooses the same one; ``selection/<task>.json`` records it. Returns the chosen candidate
+    (:func:`baseline_candidates`).
     """
     from eril.evaluate.rollout import checkpoint_digest
     from eril.policy.selection import validation_success
 
-    seeds = range(candidate_seeds(config))
+    seeds = range(len(baseline_candidates(config)))
     digests = [checkpoint_digest(run.policy(layout.CANDIDATE, s, task)) for s in seeds]
     record_path = run.selection(task)
     record = json.loads(record_path.read_text()) if record_path.exists() else None
@@ -381,7 +419,8 @@ def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
             "task": task,
             "episodes": config.select_episodes,
             "validation_success": success,
-            "chosen_seed": chosen,
+            "chosen_seed": chosen,  # the chosen candidate's index (a seed when every candidate is one)
+            "candidates": [candidate_label(config, c) for c in seeds],
             "candidate_sha256": digests,
         }
         write_bytes_atomic(json.dumps(record, indent=2).encode(), record_path)
@@ -462,10 +501,11 @@ def _train_task(config: ReproduceConfig, task: str) -> str:
     multitask = config_class(config.bc_config(0).policy).multitask
     selected = selects_baseline(config)
     trained_as = layout.CANDIDATE if selected else layout.BASELINE
-    n_trained = candidate_seeds(config) if selected else config.train_seeds
+    n_trained = len(baseline_candidates(config)) if selected else config.train_seeds
     for s in range(0 if multitask else n_trained):
         directory = run.policy(trained_as, s, task)
-        train_task_policy(frame, info["tasks"][task], task, directory, config.bc_config(s), dataset=run.dataset)
+        bc = candidate_bc_config(config, s) if selected else config.bc_config(s)
+        train_task_policy(frame, info["tasks"][task], task, directory, bc, dataset=run.dataset)
     if selected:
         select_baseline(config, run, task)
     # 3. the internal-features predictor: inputs extended with baseline seed 0's hidden features

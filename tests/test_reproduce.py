@@ -16,6 +16,9 @@ from eril.report.paper import write_report
 from eril.report.tables import latex_table, markdown_table
 from eril.reproduce import (
     ReproduceConfig,
+    baseline_candidates,
+    candidate_bc_config,
+    candidate_label,
     candidate_seeds,
     evaluation_plan,
     formulations_available,
@@ -40,10 +43,21 @@ def test_variants_and_seeds_follow_the_layout():
     assert vs["lambda_10_projected"].seeds == (0,) and vs["lambda_10_projected"].formulation == "projected"
     both = variants(ReproduceConfig(train_seeds=3, formulation_seeds=2))
     assert both["lambda_10_constrained"].seeds == (0, 1) and both["lambda_10"].seeds == (0, 1, 2)
-    # the baseline is selected from select_candidates behaviour-cloning seeds, copied to every seed
+    # the baseline is selected from select_candidates behaviour-cloning seeds and seed 0 with each
+    # of candidate_settings (held frames), copied to every seed
     assert candidate_seeds(config) == 2 and selects_baseline(config)
-    assert not selects_baseline(ReproduceConfig(train_seeds=3, select_candidates=1))
+    assert baseline_candidates(config) == [(0, {}), (1, {}), (0, {"held_frames": True})]
+    held = candidate_bc_config(config, 2)
+    assert held.seed == config.seed and held.policy_settings == {"held_frames": True}
+    assert candidate_label(config, 2) == "seed 0, held_frames" and candidate_label(config, 1) == "seed 1"
+    assert not selects_baseline(ReproduceConfig(train_seeds=3, select_candidates=1, candidate_settings=[]))
+    assert baseline_candidates(ReproduceConfig(train_seeds=3, select_candidates=1)) == [
+        (0, {}),
+        (0, {"held_frames": True}),
+    ]
     assert candidate_seeds(ReproduceConfig(train_seeds=2, select_candidates=5)) == 2
+    # settings that the policy lacks make no candidate (the state MLP has no frames)
+    assert baseline_candidates(ReproduceConfig(train_seeds=3, policy="state_mlp")) == [(0, {}), (1, {})]
     assert vs["lambda_5"].seeds == (0,) and vs["lambda_10_unfiltered"].seeds == (0,)
     assert layout.formulation_variant(10.0, "fixed") == "lambda_10" and layout.lambda_variant(0.5) == "lambda_0.5"
     run = RunLayout("r")
@@ -53,6 +67,8 @@ def test_variants_and_seeds_follow_the_layout():
     assert quick.train_seeds == 1 and quick.quick
     with pytest.raises(ErilError, match="unknown formulations"):
         ReproduceConfig(formulations=["fixed", "magic"])
+    with pytest.raises(ErilError, match="candidate_settings must be a list of policy settings"):
+        ReproduceConfig(candidate_settings=["held_frames"])
     with pytest.raises(ErilError, match="train_seeds must be at least 1"):
         ReproduceConfig(train_seeds=0)
 
@@ -122,7 +138,10 @@ def test_reproduce_end_to_end(tmp_path):
     assert len(evaluation_plan(config)) == sum(len(v.seeds) for v in variants(config).values()) + 2
     # the baseline: the best behaviour-cloning seed by validation rollouts, the same policy under every seed
     selection = json.loads(run.selection("push_buttons").read_text())
-    assert len(selection["validation_success"]) == 2 and selection["episodes"] == 2
+    assert len(selection["validation_success"]) == 3 and selection["episodes"] == 2
+    assert selection["candidates"] == ["seed 0", "seed 1", "seed 0, held_frames"]
+    held = json.loads((run.policy("baseline_candidate", 2, "push_buttons") / "config.json").read_text())
+    assert held["policy"]["held_frames"] is True
     chosen = run.policy("baseline_candidate", selection["chosen_seed"], "push_buttons") / "model.safetensors"
     for s in (0, 1):
         assert (run.policy("baseline", s, "push_buttons") / "model.safetensors").read_bytes() == chosen.read_bytes()

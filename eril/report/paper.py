@@ -551,25 +551,29 @@ def selection_section(ctx: ReportContext) -> str:
     if not records:
         return ""
     seeds = len(next(iter(records.values()))["validation_success"])
+    # A record names its candidates (a seed, and settings other than the default); older ones
+    # had seeds only.
+    labels = next(iter(records.values())).get("candidates") or [f"seed {s}" for s in range(seeds)]
     rows = []
     for task, r in records.items():
         success = [100 * v for v in r["validation_success"]]
-        rows.append([paper_name(task), *success, f"seed {r['chosen_seed']}"])
+        rows.append([paper_name(task), *success, labels[int(r["chosen_seed"])]])
     episodes = next(iter(records.values()))["episodes"]
     ctx.summary["selection"] = {t: r["chosen_seed"] for t, r in records.items()}
     md = _write(
         ctx,
         "selection",
-        "Baseline selection: validation success [%] of each behaviour-cloning seed",
-        ["Task", *[f"seed {s}" for s in range(seeds)], "baseline"],
+        "Baseline selection: validation success [%] of each behaviour-cloning candidate",
+        ["Task", *labels, "baseline"],
         rows,
-        f"Each behaviour-cloning seed rolled out on {episodes} validation scenes per task (scenes no "
+        f"Each behaviour-cloning candidate rolled out on {episodes} validation scenes per task (scenes no "
         "evaluation uses); the best became the baseline that every variant is fine-tuned from.",
         "tab:selection",
         0,
     )
     return md + (
-        f"\nThe baseline is the best of {seeds} training seeds by {episodes} validation rollouts per task "
+        f"\nThe baseline is the best of {seeds} candidates ({', '.join(labels)}) by {episodes} validation "
+        "rollouts per task "
         "(model selection, as a user would deploy it); its repeats in Table 2 are the same policy on "
         "other scenes, and the fine-tuned variants' seeds are fine-tuning seeds. The data-efficiency "
         "curve uses seed 0 at every point.\n"
