@@ -30,7 +30,9 @@ class ObjectFrameConfig(PolicyConfig):
     # leaves the radial yaw in 55 % of scenes, to clear the other jar.
     radial_frames: bool = False
     # Also offer, for the world, the task root and every body and point, a "held" frame that
-    # places the held object rather than the TCP (see ObjectFramePolicy._held_offset).
+    # places the held object rather than the TCP (see ObjectFramePolicy._held_offset). Off: at
+    # seed 0 (34 paired scenes) place_wine 50 -> 79 %, light_bulb_in 71 -> 91 %, but stack_cups
+    # 74 -> 32 %, turn_tap 100 -> 56 %; eril reproduce offers it as a baseline candidate instead.
     held_frames: bool = False
     residual_bound: float = 0.5  # the scene's correction stays within this (offset units: 5 cm; 6-D rotation)
     residual_penalty: float = 1.0  # L1 weight on the scene-dependent part of the offsets (units: 0.1 m)
