@@ -131,10 +131,12 @@ def _short(value: object) -> str:
     return repr(value)
 
 
-def _differences(meta: dict, expected: dict) -> list[str]:
+def _differences(meta: dict, expected: dict, added: dict | None = None) -> list[str]:
     out = []
     for key, value in expected.items():
         old = meta.get(key)
+        if isinstance(old, dict) and key in (added or {}):
+            old = {**added[key], **old}  # settings added since: the checkpoint had their defaults
         if old == value:
             continue
         if isinstance(old, dict) and isinstance(value, dict):
@@ -149,19 +151,26 @@ def _differences(meta: dict, expected: dict) -> list[str]:
     return out
 
 
-def check_or_retrain(directory: str | Path, expected: dict, overwrite: bool = False) -> bool:
+def check_or_retrain(
+    directory: str | Path, expected: dict, overwrite: bool = False, added: dict[str, dict] | None = None
+) -> bool:
     """True: ``directory`` holds a complete checkpoint made with ``expected``: skip the work.
 
     False: train (and save ``expected`` into config.json): nothing complete is there, or
     ``overwrite`` is set. Raises :class:`eril.errors.ResumeError` when a complete checkpoint
     records other values of ``expected``'s keys (other settings, another dataset, another
     predictor): keeping it would report a model that does not belong to this command.
+
+    ``added``: for a settings dict of the key (e.g. ``"policy"``), the default of every setting
+    it has: a setting the checkpoint does not record was added to eril after it was made, and
+    the checkpoint counts as made with that setting's default. (So a new setting must default to
+    the old behaviour; changing a default afterwards does invalidate checkpoints.)
     """
     directory = Path(directory)
     meta = _config(directory)
     if meta is None or overwrite:
         return False
-    diffs = _differences(meta, expected)
+    diffs = _differences(meta, expected, added)
     if not diffs:
         return True
     reason = f"{directory / 'config.json'} was made from other inputs or settings: {'; '.join(diffs)}"

@@ -88,7 +88,9 @@ def train_task_policy(
         expected["restarts"] = restarts
     if select_episodes:
         expected["select_episodes"] = select_episodes
-    if not check_or_retrain(directory, expected, overwrite):
+    # A policy setting added after a checkpoint was made: the checkpoint had its default.
+    added = {"policy": json.loads(json.dumps(type(policy_config)().to_dict()))}
+    if not check_or_retrain(directory, expected, overwrite, added=added):
 
         def save_snapshot(epochs: int, policy, record: dict) -> None:
             where = snapshot_dir(directory, epochs)

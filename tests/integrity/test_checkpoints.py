@@ -66,6 +66,42 @@ def test_check_or_retrain(tmp_path):
     assert len(file_digest(d / "config.json")) == 64
 
 
+def test_a_setting_added_since_a_checkpoint_counts_as_its_default(tmp_path):
+    """A checkpoint made before a policy setting existed resumes when the setting is at its
+    default (which keeps the old behaviour), and is refused when it is not."""
+    d = tmp_path / "ckpt"
+    d.mkdir()
+    (d / "model.safetensors").write_bytes(b"w")
+    (d / "config.json").write_text(json.dumps({"policy": {"hidden": 192}}))
+    added = {"policy": {"hidden": 192, "held_frames": False}}
+    assert check_or_retrain(d, {"policy": {"hidden": 192, "held_frames": False}}, added=added) is True
+    with pytest.raises(ResumeError, match=r"held_frames: False -> True"):
+        check_or_retrain(d, {"policy": {"hidden": 192, "held_frames": True}}, added=added)
+    with pytest.raises(ResumeError, match=r"held_frames: None -> False"):  # without added: refused
+        check_or_retrain(d, {"policy": {"hidden": 192, "held_frames": False}})
+    with pytest.raises(ResumeError, match=r"hidden: 192 -> 256"):  # a recorded setting still counts
+        check_or_retrain(d, {"policy": {"hidden": 256, "held_frames": False}}, added=added)
+
+
+def test_an_object_frame_checkpoint_from_before_held_frames_resumes(small_dataset, tmp_path):
+    from eril.data.dataset import load_key_actions
+    from eril.data.schema import read_info
+    from eril.policy.run import train_task_policy
+    from eril.policy.train import BCConfig
+
+    rows = load_key_actions(small_dataset[0])
+    task_info = read_info(small_dataset[0])["tasks"]["push_buttons"]
+    directory = tmp_path / "p"
+    config = BCConfig(max_epochs=2, patience=2)
+    train_task_policy(rows, task_info, "push_buttons", directory, config)
+    meta = json.loads((directory / "config.json").read_text())
+    del meta["policy"]["held_frames"]  # as the checkpoint was saved before the setting existed
+    (directory / "config.json").write_text(json.dumps(meta))
+    before = (directory / "model.safetensors").read_bytes()
+    train_task_policy(rows, task_info, "push_buttons", directory, config)  # resumes: nothing trained
+    assert (directory / "model.safetensors").read_bytes() == before
+
+
 def test_train_predictor_refuses_another_dataset_in_the_same_out(
     one_line_error, predictor, small_dataset, other_dataset, capsys
 ):
