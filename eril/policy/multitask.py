@@ -25,7 +25,14 @@ from eril.errors import ErilError
 from eril.policy.checkpoint import save_policy
 from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows
 from eril.policy.factory import make_policy
-from eril.policy.train import BCConfig, policy_config_for, resume_settings, train_policy, with_policy_defaults
+from eril.policy.train import (
+    BCConfig,
+    added_policy_settings,
+    policy_config_for,
+    resume_settings,
+    train_policy,
+    with_policy_defaults,
+)
 from eril.report.plots import training_curves
 from eril.resume import check_or_retrain, frame_fingerprint
 
@@ -73,7 +80,9 @@ def train_multitask_policies(
         "multitask": list(tasks),
     }
     expected = {task: {**shared, "policy": json.loads(json.dumps(task_configs[task].to_dict()))} for task in tasks}
-    if not overwrite and all(check_or_retrain(out / t, expected[t]) for t in tasks):
+    if not overwrite and all(
+        check_or_retrain(out / t, expected[t], added=added_policy_settings(task_configs[t])) for t in tasks
+    ):
         return {t: json.loads((out / t / "config.json").read_text())["train"] for t in tasks}
 
     first = task_configs[tasks[0]]

@@ -16,7 +16,14 @@ from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows
 from eril.policy.factory import config_class
 from eril.policy.multitask import train_multitask_policies
 from eril.policy.selection import validation_success
-from eril.policy.train import BCConfig, policy_config_for, resume_settings, train_policy, with_policy_defaults
+from eril.policy.train import (
+    BCConfig,
+    added_policy_settings,
+    policy_config_for,
+    resume_settings,
+    train_policy,
+    with_policy_defaults,
+)
 from eril.report.plots import training_curves
 from eril.report.tables import markdown_table, paper_name
 from eril.resume import check_or_retrain, frame_fingerprint
@@ -88,9 +95,7 @@ def train_task_policy(
         expected["restarts"] = restarts
     if select_episodes:
         expected["select_episodes"] = select_episodes
-    # A policy setting added after a checkpoint was made: the checkpoint had its default.
-    added = {"policy": json.loads(json.dumps(type(policy_config)().to_dict()))}
-    if not check_or_retrain(directory, expected, overwrite, added=added):
+    if not check_or_retrain(directory, expected, overwrite, added=added_policy_settings(policy_config)):
 
         def save_snapshot(epochs: int, policy, record: dict) -> None:
             where = snapshot_dir(directory, epochs)

@@ -10,6 +10,7 @@ by episode, never by key action), the best epoch's weights kept.
 from __future__ import annotations
 
 import copy
+import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -98,6 +99,12 @@ def resume_settings(config: BCConfig) -> dict:
         if not settings[optional]:
             del settings[optional]
     return settings
+
+
+def added_policy_settings(policy_config: PolicyConfig) -> dict[str, dict]:
+    """``check_or_retrain``'s ``added`` for a key with ``"policy"``: every setting's default, so a
+    checkpoint saved before a setting existed counts as made with its default."""
+    return {"policy": json.loads(json.dumps(type(policy_config)().to_dict()))}
 
 
 def lr_factor(config: BCConfig, epoch: int) -> float:

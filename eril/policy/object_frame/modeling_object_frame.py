@@ -228,6 +228,7 @@ class ObjectFramePolicy(KeyframePolicy):
         # whose grasps all sit alike, cannot tell from the target's true frame.
         body = [f[1] if f[0] == "pose" and f[5] else -1 for f in frames]
         self.register_buffer("frame_body", torch.tensor(body, dtype=torch.long), persistent=False)
+        self.register_buffer("held_body_ids", torch.tensor(self.held_bodies, dtype=torch.long), persistent=False)
 
     def _frame_name(self, frame: tuple[str, int, str, float, bool, bool]) -> str:
         kind, i, reference, symmetry, full, held = frame
@@ -386,12 +387,10 @@ class ObjectFramePolicy(KeyframePolicy):
         """
         robot, task = batch["robot_state"], batch["task_state"]
         tcp_pos, tcp_rot = robot[:, 14:17], quat_xyzw_to_matrix(robot[:, 17:21])
-        bodies = task[:, self.pose_index[self.held_bodies]][..., 0:3]  # (B, N, 3)
+        bodies = task[:, self.pose_index[self.held_body_ids]][..., 0:3]  # (B, N, 3)
         nearest = (bodies - tcp_pos[:, None]).norm(dim=-1).argmin(dim=-1)
         held = bodies[torch.arange(len(nearest)), nearest]
-        return torch.einsum("bji,bj->bi", tcp_rot, tcp_pos - held), self.pose_index.new_tensor(self.held_bodies)[
-            nearest
-        ]
+        return torch.einsum("bji,bj->bi", tcp_rot, tcp_pos - held), self.held_body_ids[nearest]
 
     # ------------------------------------------------------------------ model
     def frame_predictions(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
