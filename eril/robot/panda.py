@@ -88,6 +88,9 @@ FINGER_KV = 8.0  # N s/m
 HAND_QUAT_ON_FLANGE = np.array([0.9238795, 0.0, 0.0, -0.3826834])  # wxyz, -45 deg about z
 FINGER_OFFSET = 0.0584  # m along the hand z axis
 TCP_OFFSET = 0.1034  # m from the flange to the point between the fingertips
+# m, half footprint of the hand seen from above (hand x, finger axis y): the hand box
+# (0.025 x 0.1 half size) with 5 mm margin. What a top-down grasp must keep clear of.
+HAND_FOOTPRINT_HALF = (0.03, 0.105)
 
 ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("finger_joint1", "finger_joint2")

@@ -397,3 +397,45 @@ def test_held_frames_put_the_held_object_where_the_frame_says_however_it_sits_in
     bottle = frames["position"][:, active.index("bottle")]
     assert torch.allclose(frames["position"][:, active.index("bottle+held")], bottle)
     assert torch.allclose(bottle, task[:, 7:10])
+
+
+def test_clear_frames_turn_the_hand_off_a_body_its_footprint_would_hit_and_keep_the_tcp_yaw_otherwise():
+    from eril.data.schema import STATE_DIM
+    from eril.policy.object_frame.modeling_object_frame import quat_wxyz_yaw
+    from eril.robot.panda import HAND_FOOTPRINT_HALF
+    from eril.tasks.base import top_down_quat
+
+    pose = ("x", "y", "z", "qw", "qx", "qy", "qz")
+    names = [f"{body}.{c}" for body in ("task_root", "lid", "jar") for c in pose]
+    config = make_config(
+        "object_frame", task="t", num_variations=1, task_state_names=names, symmetries={"lid": 0.0, "jar": 0.0}
+    )
+    assert "lid@clear-yaw(mod 0 deg)" not in make_policy(config).frame_names
+    policy = make_policy(dataclasses.replace(config, clear_frames=True)).eval()
+    clear, tcp = policy.frame_names.index("lid@clear-yaw(mod 0 deg)"), policy.frame_names.index("lid@tcp-yaw(mod 0 deg)")
+    robot = torch.zeros(2, STATE_DIM)
+    robot[:, 14:17] = torch.tensor([0.4, 0.0, 1.2])  # the TCP high above, top down, fingers along world y
+    robot[:, 17:21] = torch.tensor(top_down_quat(0.0), dtype=torch.float32)
+    task = torch.zeros(2, len(names))
+    task[:, 3] = task[:, 10] = task[:, 17] = 1.0  # identity quaternions (wxyz)
+    task[:, 7:10] = torch.tensor([0.5, 0.0, 0.76])  # the lid
+    # The jar 12 cm from the lid along the finger axis (inside the 10.5 cm half footprint plus
+    # the margin), then 30 cm off to the side (clear at the TCP's yaw).
+    task[:, 14:17] = torch.tensor([[0.5, 0.12, 0.76], [0.8, 0.0, 0.76]])
+    with torch.no_grad():
+        origins, rotations = policy._frames({"robot_state": robot, "task_state": task})
+    yaw = torch.atan2(rotations[:, :, 1, 0], rotations[:, :, 0, 0])
+    tcp_yaw = quat_wxyz_yaw(torch.cat([robot[:, 20:21], robot[:, 17:20]], dim=-1))
+    assert torch.allclose(yaw[:, tcp], tcp_yaw, atol=1e-5)
+    assert torch.allclose(origins[:, clear], task[:, 7:10])
+    # Blocked: the hand turned (the finger axis off the jar's bearing) just far enough that its
+    # footprint clears the jar's centre by the margin.
+    turn = float((yaw[0, clear] - yaw[0, tcp] + np.pi / 2) % np.pi - np.pi / 2)
+    assert 0.3 < abs(turn) < 1.2
+    finger = np.pi / 2 + turn  # the finger axis' heading (along world y at the TCP's yaw)
+    d = np.array([0.0, 0.12])
+    along, across = abs(d @ [np.cos(finger), np.sin(finger)]), abs(d @ [-np.sin(finger), np.cos(finger)])
+    local = np.array([across, along]) - HAND_FOOTPRINT_HALF
+    assert np.linalg.norm(np.maximum(local, 0)) >= policy.config.clear_margin - 1e-3
+    # Clear already: the TCP's yaw is kept.
+    assert torch.allclose(yaw[1, clear], yaw[1, tcp], atol=1e-5)

@@ -29,6 +29,14 @@ class ObjectFrameConfig(PolicyConfig):
     # 52.9 / 73.5 / 55.9 %, no better than without (61 % at seed 0 on another dataset): the demo
     # leaves the radial yaw in 55 % of scenes, to clear the other jar.
     radial_frames: bool = False
+    # Also offer every symmetric body's frame turned to the equivalent yaw nearest the TCP's at
+    # which the hand's footprint over the body (HAND_FOOTPRINT_HALF, the fingers across) clears
+    # the other bodies' centres by clear_margin (or by the most, if none does): the demos turn a
+    # round lid's grasp 30-47 deg off their preferred yaw where the hand would hit a jar, a
+    # choice of the scene that the context-only frame scores cannot make and the residual did
+    # not learn from 85 demos.
+    clear_frames: bool = False
+    clear_margin: float = 0.06  # m, footprint to another body's centre (a 4.5 cm jar + 1.5 cm)
     # Also offer, for the world, the task root and every body and point, a "held" frame that
     # places the held object rather than the TCP (see ObjectFramePolicy._held_offset). Off: at
     # seed 0 (34 paired scenes) place_wine 50 -> 79 %, light_bulb_in 71 -> 91 %, but stack_cups

@@ -52,6 +52,7 @@ from torch import nn
 from eril.geometry import quat_xyzw_to_matrix
 from eril.policy.base import KeyframePolicy, PolicyOutput, rotation_weight
 from eril.policy.object_frame.configuration_object_frame import ObjectFrameConfig
+from eril.robot.panda import HAND_FOOTPRINT_HALF
 from eril.sim.scene import ROBOT_BASE_POS
 
 POSE = ("x", "y", "z", "qw", "qx", "qy", "qz")
@@ -162,6 +163,8 @@ class ObjectFramePolicy(KeyframePolicy):
                     frames.append(("pose", i, "root", float(symmetry), False, False))
                 if config.radial_frames:
                     frames.append(("pose", i, "radial", float(symmetry), False, False))
+                if config.clear_frames and i != self.root:
+                    frames.append(("pose", i, "clear", float(symmetry), False, False))
             elif i != self.root:
                 frames.append(("pose", i, "", 0.0, True, False))
         for i in range(len(self.point_names)):
@@ -280,6 +283,11 @@ class ObjectFramePolicy(KeyframePolicy):
                     # The body's bearing from the robot base [rad] (yaw that points from the base at it).
                     bearing = torch.atan2(body_pos[:, i, 1] - ROBOT_BASE_XY[1], body_pos[:, i, 0] - ROBOT_BASE_XY[0])
                     rotations.append(yaw_matrix(near_yaw(body_yaw[:, i], bearing, symmetry)))
+                elif reference == "clear":
+                    start = near_yaw(body_yaw[:, i], tcp_yaw, symmetry)
+                    rotations.append(
+                        yaw_matrix(self._clear_yaw(i, start, symmetry, body_pos, tcp_pos, tcp_rot, tcp_yaw))
+                    )
                 elif reference:
                     ref = tcp_yaw if reference == "tcp" else root_yaw
                     rotations.append(yaw_matrix(near_yaw(body_yaw[:, i], ref, symmetry)))
@@ -289,6 +297,46 @@ class ObjectFramePolicy(KeyframePolicy):
                 origins.append(point_pos[:, i])
                 rotations.append(yaw_matrix(root_yaw))
         return torch.stack(origins, dim=1), torch.stack(rotations, dim=1)
+
+    def _clear_yaw(
+        self,
+        i: int,
+        start: torch.Tensor,
+        symmetry: float,
+        body_pos: torch.Tensor,
+        tcp_pos: torch.Tensor,
+        tcp_rot: torch.Tensor,
+        tcp_yaw: torch.Tensor,
+    ) -> torch.Tensor:
+        """(B,) yaw [rad] equivalent to ``start`` under ``symmetry`` (0: any; the hand is symmetric
+        under pi) nearest it at which a top-down hand over body i clears the other bodies.
+
+        The hand keeps its current attitude relative to the frame: turning the frame by an offset
+        turns the hand's finger axis (the TCP's y axis, seen from above) by the same offset. The
+        obstacles are the other bodies' centres, save the task root and a body in the hand.
+        """
+        if symmetry == 0.0:
+            offsets = torch.linspace(-math.pi / 2, math.pi / 2, 37, device=start.device)
+        else:
+            n = max(1, math.ceil(math.pi / 2 / symmetry - 1e-6))
+            offsets = symmetry * torch.arange(-n, n + 1, device=start.device, dtype=start.dtype)
+        others = [j for j in range(body_pos.shape[1]) if j not in (i, self.root)]
+        if not others:
+            return start
+        finger = torch.atan2(tcp_rot[:, 1, 1], tcp_rot[:, 0, 1])  # the finger axis' heading now
+        angle = finger[:, None] + (start - tcp_yaw)[:, None] + offsets  # (B, C), finger axis per candidate
+        along = torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1)  # (B, C, 2)
+        across = torch.stack([-along[..., 1], along[..., 0]], dim=-1)
+        d = body_pos[:, others, None, 0:2] - body_pos[:, i, None, None, 0:2]  # (B, N, 1, 2)
+        local = torch.stack([(d * across[:, None]).sum(-1), (d * along[:, None]).sum(-1)], dim=-1).abs()
+        local = local - local.new_tensor(HAND_FOOTPRINT_HALF)
+        outside = local.clamp_min(0).norm(dim=-1) + local.max(dim=-1).values.clamp_max(0)  # (B, N, C)
+        # A body within 6 cm of the TCP is the one held (it moves with the hand): not an obstacle.
+        held = (body_pos[:, others] - tcp_pos[:, None]).norm(dim=-1) < 0.06
+        outside = outside.masked_fill(held[..., None], math.inf)
+        clearance = outside.min(dim=1).values  # (B, C)
+        score = clearance.clamp_max(self.config.clear_margin) - 1e-3 * offsets.abs()
+        return start + offsets[score.argmax(dim=-1)]
 
     @property
     def active_frame_names(self) -> list[str]:
