@@ -412,7 +412,8 @@ def test_clear_frames_turn_the_hand_off_a_body_its_footprint_would_hit_and_keep_
     )
     assert "lid@clear-yaw(mod 0 deg)" not in make_policy(config).frame_names
     policy = make_policy(dataclasses.replace(config, clear_frames=True)).eval()
-    clear, tcp = policy.frame_names.index("lid@clear-yaw(mod 0 deg)"), policy.frame_names.index("lid@tcp-yaw(mod 0 deg)")
+    frame_names = policy.frame_names
+    clear, tcp = frame_names.index("lid@clear-yaw(mod 0 deg)"), frame_names.index("lid@tcp-yaw(mod 0 deg)")
     robot = torch.zeros(2, STATE_DIM)
     robot[:, 14:17] = torch.tensor([0.4, 0.0, 1.2])  # the TCP high above, top down, fingers along world y
     robot[:, 17:21] = torch.tensor(top_down_quat(0.0), dtype=torch.float32)
