@@ -79,6 +79,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         point_cloud=args.point_cloud,
         shard_size=args.shard_size,
         counterfactuals=args.counterfactuals,
+        recovery=args.recovery,
         measure_params=_measure_params(args.measure_params),
         backend=args.backend,
         address=args.address,
@@ -213,6 +214,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         device=args.device,
         threads=args.threads,
         snapshot_epochs=_epoch_list(args.snapshot_epochs),
+        recovery=args.recovery,
     )
     print(
         train_policies(
@@ -460,6 +462,12 @@ def build_parser() -> argparse.ArgumentParser:
         "labelled with their work as rows with counterfactual = True",
     )
     col.add_argument(
+        "--recovery",
+        action="store_true",
+        help="with --counterfactuals: also store the expert's next key action from every state a perturbed "
+        "action reached (recovery rows, for behaviour cloning: eril train-policy --recovery)",
+    )
+    col.add_argument(
         "--measure-params",
         default=None,
         metavar="FILE",
@@ -550,6 +558,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="",
         help="comma-separated epoch counts: also save the best policy so far after each, under "
         "OUT/snapshots/epoch_<n>/<task> (success against training time)",
+    )
+    tpol.add_argument(
+        "--recovery",
+        action="store_true",
+        help="also imitate the dataset's recovery rows (collected with --counterfactuals K --recovery)",
     )
     tpol.add_argument(
         "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"

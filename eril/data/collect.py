@@ -62,6 +62,10 @@ class CollectConfig:
     shard_size: int = 10
     max_attempts: int = 10
     counterfactuals: int = 0  # perturbed actions executed from each key action's state (eril.data.counterfactuals)
+    # Also store, after each flag-keeping perturbed execution, the expert's next key action from
+    # the state it reached (recovery rows, eril.data.counterfactuals): noise injection for
+    # behaviour cloning at no extra simulation. Needs counterfactuals.
+    recovery: bool = False
     # Constants of the energy measures, {measure: {field: values}} (eril.measures), e.g. the
     # assumed motor constants of copper_loss; empty: the documented defaults.
     measure_params: dict = field(default_factory=dict)
@@ -88,6 +92,8 @@ class CollectConfig:
             raise DatasetError(f"--cameras names a camera twice: {self.cameras}")
         if isinstance(self.point_cloud, bool) or not isinstance(self.point_cloud, int) or self.point_cloud < 0:
             raise DatasetError(f"--point-cloud must be a number of points (0: none), got {self.point_cloud!r}")
+        if self.recovery and not self.counterfactuals:
+            raise DatasetError("--recovery labels the states that perturbed executions reach: give --counterfactuals K")
         measures.parse_params(self.measure_params)
         self.parallel()
 
@@ -102,6 +108,8 @@ class CollectConfig:
             del out["counterfactuals"]
         if not self.point_cloud:  # a collection without clouds is what collections were before the option
             del out["point_cloud"]
+        if not self.recovery:  # likewise
+            del out["recovery"]
         if not self.measure_params:  # the default constants: what collections were before the option
             del out["measure_params"]
         return out
@@ -137,7 +145,7 @@ def plan_shards(config: CollectConfig) -> list[tuple[str, int, int]]:
 
 def shard_kinds(config: CollectConfig) -> tuple[str, ...]:
     kinds = ["data"] + (["images"] if config.cameras else []) + (["clouds"] if config.point_cloud else [])
-    return (*kinds, "episodes")
+    return (*kinds, *(["recovery"] if config.recovery else []), "episodes")
 
 
 def shard_done(root: Path, task: str, start: int, end: int, kinds: tuple[str, ...] = ("data", "episodes")) -> bool:
@@ -260,6 +268,7 @@ def collect_shard(job: tuple[CollectConfig, str, int, int]) -> Shard:
     episodes: dict[str, list] = {name: [] for name in schema.EPISODE_SCHEMA.names}
     images: dict[str, list] = {name: [] for name in schema.IMAGE_SCHEMA.names}
     clouds: dict[str, list] = {name: [] for name in schema.CLOUD_SCHEMA.names}
+    recovery: dict[str, list] | None = {name: [] for name in schema.RECOVERY_SCHEMA.names} if config.recovery else None
     successes, steps = 0, 0
     try:
         for episode in range(start, end):
@@ -298,7 +307,14 @@ def collect_shard(job: tuple[CollectConfig, str, int, int]) -> Shard:
             rows, episode_row, n = _episode_rows(record, episode, seed, params)
             if recorder is not None:
                 extra = counterfactual_rows(
-                    runner, record, recorder.snapshots, config.counterfactuals, episode, seed, measure_params=params
+                    runner,
+                    record,
+                    recorder.snapshots,
+                    config.counterfactuals,
+                    episode,
+                    seed,
+                    measure_params=params,
+                    recovery=recovery if record.success else None,  # only where the expert's labels are good
                 )
                 for name, values in extra.items():
                     rows[name].extend(values)
@@ -322,6 +338,8 @@ def collect_shard(job: tuple[CollectConfig, str, int, int]) -> Shard:
         tables["images"] = pa.Table.from_pydict(images, schema=schema.IMAGE_SCHEMA)
     if config.point_cloud:
         tables["clouds"] = pa.Table.from_pydict(clouds, schema=schema.CLOUD_SCHEMA)
+    if recovery is not None:
+        tables["recovery"] = pa.Table.from_pydict(recovery, schema=schema.RECOVERY_SCHEMA)
     tables["episodes"] = pa.Table.from_pydict(episodes, schema=schema.EPISODE_SCHEMA)
     return Shard(task, start, end, tables, successes, steps)
 

@@ -28,6 +28,15 @@ information; code that regresses work drops those rows (``np.isfinite(action_wor
 Columns (:data:`eril.data.schema.KEY_ACTION_SCHEMA`): ``counterfactual`` is True for these rows
 (False for the demo's own), ``perturbation`` is the 8-D :data:`PERTURBATION_NAMES` vector.
 All rows of one (task, episode, k) share the state ``observation.state`` / ``observation.task_state``.
+
+*Recovery rows* (``recovery``, :data:`eril.data.schema.RECOVERY_SCHEMA`): after a perturbed
+execution of key action k that changed no flag, was executable, did not end the task and left the
+same body in the hand as the demo's k did, the state reached and the expert's key action k + 1
+from there (the task's waypoint evaluated in that state; the demo's flags). This is noise
+injection for behaviour cloning (DART, Laskey et al. 2017) at no extra simulation: the demos alone
+reach every key action from the expert's own previous one, so a frame tied to the TCP ("12 cm
+down from here") and one tied to the target ("2 mm above the jar's neck") explain them equally,
+and part only in a rollout, where the previous action was off.
 """
 
 from __future__ import annotations
@@ -35,6 +44,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from eril import measures
@@ -135,6 +145,7 @@ def counterfactual_rows(
     seed: int,
     config: PerturbationConfig | None = None,
     measure_params: dict | None = None,
+    recovery: dict[str, list] | None = None,
 ) -> dict[str, list]:
     """Rows (columns of the key-action schema) of the counterfactuals of one recorded demo.
 
@@ -142,6 +153,7 @@ def counterfactual_rows(
     ``seed`` is the episode's seed. 1 + ``n_perturbed`` rows per key action (see the module
     docstring), each labelled with every energy measure (:mod:`eril.measures`, constants
     ``measure_params``). The simulator is left in the state after the last execution.
+    ``recovery`` (columns of the recovery schema): the recovery rows are appended to it.
     """
     if len(snapshots) < len(record.key_actions):
         raise ValueError(f"{len(snapshots)} snapshots for {len(record.key_actions)} key actions: record them all")
@@ -166,6 +178,8 @@ def counterfactual_rows(
             except ErilError:
                 labels = measures.invalid_labels()
                 motion_len, steps, collided, motion = float("nan"), 0, False, "invalid"
+            if recovery is not None and j > 0 and motion != "invalid" and not delta[6:].any():
+                _append_recovery(recovery, runner, record, snapshots, ka.k, delta, episode, seed)
             values = {
                 "task": record.task,
                 "variation": record.variation,
@@ -189,3 +203,42 @@ def counterfactual_rows(
             for name in rows:
                 rows[name].append(values[name])
     return rows
+
+
+def _append_recovery(
+    rows: dict[str, list],
+    runner: DemoRunner,
+    record: DemoRecord,
+    snapshots: list[snapshot.Snapshot],
+    k: int,
+    delta: np.ndarray,
+    episode: int,
+    seed: int,
+) -> None:
+    """The recovery row after the perturbed execution of key action ``k`` just run (see the module
+    docstring), if it qualifies: a next key action, the task not solved, the same body in the hand."""
+    sim, task = runner.sim, runner.task
+    if k + 1 >= len(record.key_actions) or task.success(sim):
+        return
+    if sorted(sim.held) != sorted(snapshots[k + 1].held):  # a grasp missed or lost: another episode now
+        return
+    mujoco.mj_kinematics(sim.model, sim.data)  # body poses lag the state by one step after mj_step
+    try:
+        position, quaternion = task.waypoints(sim)[k + 1].pose()
+    except Exception:  # a waypoint the script cannot compute from this state: no label, not a failure
+        return
+    following = record.key_actions[k + 1]
+    values = {
+        "task": record.task,
+        "variation": record.variation,
+        "episode": episode,
+        "seed": seed,
+        "k": k + 1,
+        "waypoint": following.waypoint,
+        "observation.state": sim.observe().to_vector().tolist(),
+        "observation.task_state": task.low_dim_state(sim).tolist(),
+        "action": [*np.asarray(position, float), *np.asarray(quaternion, float), *following.action[7:9]],
+        "perturbation": delta.tolist(),
+    }
+    for name in rows:
+        rows[name].append(values[name])

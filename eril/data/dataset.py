@@ -37,6 +37,7 @@ _SCHEMAS = {
     "episodes": schema.EPISODE_SCHEMA,
     "images": schema.IMAGE_SCHEMA,
     "clouds": schema.CLOUD_SCHEMA,
+    "recovery": schema.RECOVERY_SCHEMA,
 }
 
 
@@ -215,6 +216,13 @@ def load_images(root: str | Path, tasks: list[str] | None = None) -> pd.DataFram
 def load_clouds(root: str | Path, tasks: list[str] | None = None) -> pd.DataFrame:
     """The fused point cloud at the start of every expert key action (``eril collect --point-cloud N``)."""
     return _load(Path(root), "clouds", tasks)[0]
+
+
+def load_recovery(root: str | Path, tasks: list[str] | None = None) -> pd.DataFrame:
+    """The recovery rows (``eril collect --counterfactuals K --recovery``): states a perturbed key
+    action reached and the expert's next key action from each (see eril.data.counterfactuals)."""
+    frame = _load(Path(root), "recovery", tasks)[0]
+    return frame.sort_values(["task", "episode", "k"], kind="stable").reset_index(drop=True)
 
 
 def decode_png(data: bytes):

@@ -37,7 +37,7 @@ from eril.resume import file_digest
 
 SCHEMA_VERSION = "eril-dataset/1"
 MANIFEST_VERSION = "eril-shard/1"
-SHARD_KINDS = ("data", "episodes", "images", "clouds")
+SHARD_KINDS = ("data", "episodes", "images", "clouds", "recovery")
 STATE_DIM = 21  # 7 q, 7 qd, TCP xyz, TCP quaternion xyzw
 ACTION_DIM = 9  # xyz, quaternion xyzw, gripper_open, ignore_collisions
 PERTURBATION_DIM = 8  # position delta, rotation vector, gripper / ignore-collisions flag changes
@@ -116,6 +116,25 @@ CLOUD_SCHEMA = pa.schema(
         ("k", pa.int32()),
         ("n_points", pa.int32()),
         ("points", pa.binary()),  # eril.sim.point_cloud.encode_cloud: float16 xyz [m] + uint8 RGB
+    ]
+)
+
+
+# Recovery rows (``eril collect --counterfactuals K --recovery``, eril.data.counterfactuals): the
+# state after a perturbed execution of demo key action k - 1 and the expert's key action k from
+# there. Behaviour cloning may imitate them; they carry no work label (nothing executed them).
+RECOVERY_SCHEMA = pa.schema(
+    [
+        ("task", pa.string()),
+        ("variation", pa.int32()),
+        ("episode", pa.int32()),
+        ("seed", pa.int64()),
+        ("k", pa.int32()),
+        ("waypoint", pa.string()),
+        ("observation.state", pa.list_(pa.float64(), STATE_DIM)),
+        ("observation.task_state", pa.list_(pa.float64())),
+        ("action", pa.list_(pa.float64(), ACTION_DIM)),
+        ("perturbation", pa.list_(pa.float64(), PERTURBATION_DIM)),  # of key action k - 1
     ]
 )
 

@@ -1,11 +1,14 @@
 """Policy batches, built from the inputs a policy's configuration declares.
 
 Behaviour cloning and fine-tuning take one sample per expert key action of a successful demo
-(counterfactual rows, executed only to label work, are never imitated); rollouts build the
-same batch from one environment observation.
+(counterfactual rows, executed only to label work, are never imitated), and behaviour cloning
+optionally the recovery rows of the same demos; rollouts build the same batch from one
+environment observation.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -21,6 +24,25 @@ def expert_rows(rows: pd.DataFrame) -> pd.DataFrame:
     if "counterfactual" in rows.columns:
         keep &= ~rows["counterfactual"].astype(bool)
     return rows[keep]
+
+
+def with_recovery(rows: pd.DataFrame, dataset: str | Path | None, task: str) -> pd.DataFrame:
+    """``rows`` (one task's expert key actions) and the dataset's recovery rows of the same demos
+    (eril.data.counterfactuals): the expert's next key action from states a perturbed one reached."""
+    from eril.data.dataset import load_recovery
+    from eril.data.schema import DatasetError
+
+    if dataset is None:
+        raise ErilError("imitating recovery rows needs the dataset they are in")
+    try:
+        extra = load_recovery(dataset, [task])
+    except DatasetError as exc:
+        raise ErilError(
+            f"{exc}. Recovery rows come from `eril collect --counterfactuals K --recovery`; "
+            "collect the dataset so, or train without --recovery"
+        ) from None
+    extra = extra[extra["episode"].isin(rows["episode"].unique())].assign(episode_success=True, counterfactual=False)
+    return pd.concat([rows, extra], ignore_index=True, join="inner")
 
 
 def _stack(rows: pd.DataFrame, column: str) -> np.ndarray:

@@ -68,6 +68,8 @@ def train_multitask_policies(
     training record per task."""
     out = Path(out)
     config = with_policy_defaults(config)
+    if config.recovery:
+        raise ErilError(f"the {config.policy} policy trains on images or clouds, which recovery rows do not hold")
     task_configs = {task: policy_config_for(task, info["tasks"][task], config) for task in tasks}
     if any(c.point_cloud_points for c in task_configs.values()) and dataset is None:
         raise ErilError(f"the {config.policy} policy reads point clouds: pass the dataset they are in")

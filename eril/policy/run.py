@@ -12,7 +12,7 @@ from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
 from eril.errors import ErilError
 from eril.policy.checkpoint import save_policy
-from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows
+from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows, with_recovery
 from eril.policy.factory import config_class
 from eril.policy.multitask import train_multitask_policies
 from eril.policy.selection import validation_success
@@ -79,6 +79,10 @@ def train_task_policy(
     rows = expert_rows(frame[frame["task"] == task])
     columns = ["episode", "k", "variation", "observation.state", "observation.task_state", "action"]
     policy_config = policy_config_for(task, task_info, config)
+    if config.recovery:
+        if policy_config.point_cloud_points or policy_config.cameras:
+            raise ErilError(f"recovery rows hold no images or clouds: the {config.policy} policy cannot imitate them")
+        rows = with_recovery(rows, dataset, task)
     if policy_config.point_cloud_points:  # a visual policy: its clouds are part of its inputs' identity
         if dataset is None:
             raise ErilError(f"the {config.policy} policy reads point clouds: pass the dataset they are in")

@@ -54,6 +54,9 @@ class BCConfig:
     # training time: the record has each epoch's elapsed time); saved by train-policy under
     # <out>/snapshots/epoch_<n>/<task>. Epochs, not minutes: the same snapshot under any load.
     snapshot_epochs: list[int] = field(default_factory=list)
+    # Also imitate the dataset's recovery rows (eril collect --counterfactuals K --recovery): the
+    # expert's next key action from states that a perturbed key action reached.
+    recovery: bool = False
 
     def __post_init__(self) -> None:
         if self.max_minutes is not None and not self.max_minutes > 0:
@@ -95,7 +98,7 @@ def resume_settings(config: BCConfig) -> dict:
     (checkpoints from before the option resume)."""
     settings = asdict(config)
     del settings["device"]
-    for optional in ("max_minutes", "snapshot_epochs"):
+    for optional in ("max_minutes", "snapshot_epochs", "recovery"):
         if not settings[optional]:
             del settings[optional]
     return settings

@@ -101,3 +101,60 @@ def test_collect_with_counterfactuals_keeps_the_expert_rows(tmp_path):
         collect(CollectConfig(tasks=["push_buttons"], demos=2, out=str(with_cf), seed=4, shard_size=2), command="t")
     with pytest.raises(DatasetError, match="0 or more"):
         collect(CollectConfig(tasks=["push_buttons"], demos=2, out=str(tmp_path / "x"), counterfactuals=-1))
+
+
+def test_recovery_rows_label_the_reached_state_with_the_experts_next_key_action():
+    from eril.data.schema import RECOVERY_SCHEMA
+
+    runner = DemoRunner("close_jar")
+    recorder = cf.SnapshotRecorder(runner)
+    record = runner.run(3, 5, on_attempt=recorder.on_attempt, before_action=recorder.before_action)
+    assert record.success
+
+    def run() -> tuple[pd.DataFrame, pd.DataFrame]:
+        recovery = {name: [] for name in RECOVERY_SCHEMA.names}
+        rows = cf.counterfactual_rows(runner, record, recorder.snapshots, 3, episode=0, seed=5, recovery=recovery)
+        return pd.DataFrame(rows), pd.DataFrame(recovery)
+
+    rows, rec = run()
+    pd.testing.assert_frame_equal(rec, run()[1])  # seeded and deterministic, as the counterfactuals
+    last = record.key_actions[-1].k
+    assert len(rec) > 0 and rec["k"].between(1, last).all()
+    # Each comes from a perturbed, executable execution of key action k - 1 that kept the flags.
+    perturbed = {(r.k, tuple(r.perturbation)) for r in rows.itertuples() if r.motion != "invalid"}
+    for r in rec.itertuples():
+        assert (r.k - 1, tuple(r.perturbation)) in perturbed
+        assert np.any(np.asarray(r.perturbation[:6]) != 0) and not np.any(np.asarray(r.perturbation[6:]))
+        demo = record.key_actions[r.k]
+        assert r.waypoint == demo.waypoint
+        np.testing.assert_array_equal(r.action[7:9], demo.action[7:9])  # the demo's flags
+        assert not np.allclose(r[7], demo.robot_state)  # observation.state: the state reached, not the demo's
+    # The expert lifts the lid straight up from wherever the TCP is: the label follows the state.
+    lifts = rec[rec["waypoint"] == "lift"]
+    assert len(lifts) > 0
+    for action, state in zip(lifts["action"], lifts["observation.state"], strict=True):
+        np.testing.assert_allclose(action[0:2], state[14:16], atol=1e-9)
+
+
+def test_collect_recovery_needs_counterfactuals_and_stores_a_verified_table(tmp_path):
+    from eril.data.dataset import load_recovery
+    from eril.policy.data import expert_rows, with_recovery
+
+    with pytest.raises(DatasetError, match="--counterfactuals"):
+        collect(CollectConfig(tasks=["push_buttons"], demos=1, out=str(tmp_path / "x"), recovery=True))
+    assert not (tmp_path / "x").exists()  # refused before anything was written
+    out = tmp_path / "rec"
+    config = CollectConfig(tasks=["push_buttons"], demos=2, out=str(out), seed=4, counterfactuals=1, recovery=True)
+    collect(config, command="test")
+    rec = load_recovery(out, ["push_buttons"])
+    assert len(rec) > 0 and set(rec["episode"]) <= {0, 1}
+    expert = expert_rows(load_key_actions(out, ["push_buttons"]))
+    both = with_recovery(expert, out, "push_buttons")
+    assert len(both) == len(expert) + len(rec)
+    with pytest.raises(DatasetError, match="other settings"):  # recovery is part of what a resume must match
+        collect(CollectConfig(tasks=["push_buttons"], demos=2, out=str(out), seed=4, counterfactuals=1), command="t")
+    # A truncated recovery file makes the shard incomplete: loaders refuse it, naming the file.
+    path = next((out / "recovery" / "push_buttons").glob("*.parquet"))
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(DatasetError, match="truncated or corrupt"):
+        load_recovery(out, ["push_buttons"])
