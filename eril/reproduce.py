@@ -372,12 +372,21 @@ def candidate_seeds(config: ReproduceConfig) -> int:
     return min(config.select_candidates, config.train_seeds)
 
 
+# Settings of a baseline candidate that are behaviour cloning's (BCConfig), not the policy's.
+BC_CANDIDATE_SETTINGS = {"recovery"}
+
+
 def baseline_candidates(config: ReproduceConfig) -> list[tuple[int, dict]]:
-    """(training seed, policy settings) of each baseline candidate, candidate i in
+    """(training seed, settings) of each baseline candidate, candidate i in
     ``baseline_candidate/seed_<i>``: the default settings' seeds, then ``candidate_settings``
-    at seed 0 where the policy has those settings."""
-    policy_fields = set(config_class(config.bc_config(0).policy).__dataclass_fields__)
-    extra = [(0, dict(st)) for st in config.candidate_settings if st and set(st) <= policy_fields]
+    at seed 0 where the policy (or behaviour cloning: BC_CANDIDATE_SETTINGS) has those settings."""
+    known = set(config_class(config.bc_config(0).policy).__dataclass_fields__) | BC_CANDIDATE_SETTINGS
+    # Recovery rows come with the counterfactual executions: without those, no such candidate.
+    extra = [
+        (0, dict(st))
+        for st in config.candidate_settings
+        if st and set(st) <= known and (config.counterfactuals or not st.get("recovery"))
+    ]
     return [(s, {}) for s in range(candidate_seeds(config))] + extra
 
 
@@ -385,7 +394,16 @@ def candidate_bc_config(config: ReproduceConfig, candidate: int) -> BCConfig:
     """BCConfig of baseline candidate ``candidate`` (see :func:`baseline_candidates`)."""
     seed, settings = baseline_candidates(config)[candidate]
     bc = config.bc_config(seed)
-    return replace(bc, policy_settings={**bc.policy_settings, **settings}) if settings else bc
+    if not settings:
+        return bc
+    policy = {k: v for k, v in settings.items() if k not in BC_CANDIDATE_SETTINGS}
+    training = {k: v for k, v in settings.items() if k in BC_CANDIDATE_SETTINGS}
+    return replace(bc, **training, policy_settings={**bc.policy_settings, **policy})
+
+
+def needs_recovery(config: ReproduceConfig) -> bool:
+    """Whether a baseline candidate imitates recovery rows (the collection then stores them)."""
+    return any(bc.recovery for bc in (candidate_bc_config(config, i) for i in range(len(baseline_candidates(config)))))
 
 
 def candidate_label(config: ReproduceConfig, candidate: int) -> str:
@@ -638,6 +656,8 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
     )
     if _has_field(CollectConfig, "counterfactuals"):
         collect_config = replace(collect_config, counterfactuals=config.counterfactuals)
+    if config.counterfactuals and needs_recovery(config):
+        collect_config = replace(collect_config, recovery=True)
     points = make_config(config.bc_config(0).policy, **config.bc.policy_settings).point_cloud_points
     if points:  # a visual policy: its camera clouds are collected with the demos
         collect_config = replace(collect_config, point_cloud=points)

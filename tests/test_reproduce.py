@@ -22,6 +22,7 @@ from eril.reproduce import (
     candidate_seeds,
     evaluation_plan,
     formulations_available,
+    needs_recovery,
     reproduce,
     selects_baseline,
     variants,
@@ -58,6 +59,15 @@ def test_variants_and_seeds_follow_the_layout():
     assert candidate_seeds(ReproduceConfig(train_seeds=2, select_candidates=5)) == 2
     # settings that the policy lacks make no candidate (the state MLP has no frames)
     assert baseline_candidates(ReproduceConfig(train_seeds=3, policy="state_mlp")) == [(0, {}), (1, {})]
+    # a behaviour-cloning setting in a candidate goes to BCConfig, and makes the collection store
+    # recovery rows; without counterfactual executions there are none, and no such candidate
+    both_kinds = ReproduceConfig(train_seeds=3, candidate_settings=[{"held_frames": True, "recovery": True}])
+    recovered = candidate_bc_config(both_kinds, 2)
+    assert recovered.recovery and recovered.policy_settings == {"held_frames": True}
+    assert not candidate_bc_config(both_kinds, 0).recovery
+    assert needs_recovery(both_kinds) and not needs_recovery(config)
+    assert candidate_label(both_kinds, 2) == "seed 0, held_frames, recovery"
+    assert len(baseline_candidates(replace(both_kinds, counterfactuals=0))) == 2
     assert vs["lambda_5"].seeds == (0,) and vs["lambda_10_unfiltered"].seeds == (0,)
     assert layout.formulation_variant(10.0, "fixed") == "lambda_10" and layout.lambda_variant(0.5) == "lambda_0.5"
     run = RunLayout("r")
