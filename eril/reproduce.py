@@ -403,7 +403,9 @@ def candidate_bc_config(config: ReproduceConfig, candidate: int) -> BCConfig:
 
 def needs_recovery(config: ReproduceConfig) -> bool:
     """Whether a baseline candidate imitates recovery rows (the collection then stores them)."""
-    return any(bc.recovery for bc in (candidate_bc_config(config, i) for i in range(len(baseline_candidates(config)))))
+    return selects_baseline(config) and any(
+        bc.recovery for bc in (candidate_bc_config(config, i) for i in range(len(baseline_candidates(config))))
+    )
 
 
 def candidate_label(config: ReproduceConfig, candidate: int) -> str:
