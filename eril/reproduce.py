@@ -20,7 +20,7 @@ seed 0's scenes, so they are paired with seed 0 of the main variants.
 
 The baseline is selected, as a user would deploy one: behaviour cloning with ``select_candidates``
 = 2 seeds per task and seed 0 with each of ``candidate_settings`` (the object-frame policy's held
-frames), each candidate rolled out on ``select_episodes`` = 20 validation scenes (seeds no
+frames; its clear frames with recovery rows), each candidate rolled out on ``select_episodes`` = 20 validation scenes (seeds no
 evaluation uses), the best kept (``selection/<task>.json``). Training seeds of one configuration
 differ by up to 80 points on a task (full run, seed 1: light_bulb_in 3 / 82 / 9 %); measured
 on 100 scenes per task, best of 3 by 20 rollouts 88.0 % [86.0, 89.7] against seed 0's 81.8 %,
@@ -174,8 +174,14 @@ class ReproduceConfig:
     # where it sits in the hand; measured at seed 0 (34 paired scenes), they take
     # place_wine_at_rack_location 50 -> 79 %, place_shape_in_shape_sorter 18 -> 50 % and
     # light_bulb_in 71 -> 91 %, but stack_cups 74 -> 32 % and close_jar 68 -> 50 %: a choice per
-    # task, which the validation rollouts make.
-    candidate_settings: list[dict] = field(default_factory=lambda: [{"held_frames": True}])
+    # task, which the validation rollouts make. Clear frames with recovery rows (a symmetric
+    # body's grasp yaw turned off the other bodies; behaviour cloning also imitates the expert's
+    # next key action from the states the counterfactual executions reached, which the collection
+    # then stores at no extra simulation): close_jar 69.6 -> 89.2 %, paired +19.6 points
+    # [+8.8, +30.4] on 102 scenes (seed 0 of the seed-0 run's demos); clear frames alone 47 %.
+    candidate_settings: list[dict] = field(
+        default_factory=lambda: [{"held_frames": True}, {"clear_frames": True, "recovery": True}]
+    )
     # The constrained formulation's budget per task, success-constrained (eril.finetune.budget):
     # loosest first, the first whose fine-tuned policy solves at least the baseline's validation
     # success minus budget_tolerance of select_episodes validation scenes; none: the baseline is

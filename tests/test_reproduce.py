@@ -7,6 +7,7 @@ from dataclasses import replace
 import pytest
 
 from eril import layout
+from eril.data.dataset import load_recovery
 from eril.errors import ErilError, ResumeError
 from eril.finetune.finetune import FinetuneConfig
 from eril.layout import RunLayout
@@ -47,7 +48,9 @@ def test_variants_and_seeds_follow_the_layout():
     # the baseline is selected from select_candidates behaviour-cloning seeds and seed 0 with each
     # of candidate_settings (held frames), copied to every seed
     assert candidate_seeds(config) == 2 and selects_baseline(config)
-    assert baseline_candidates(config) == [(0, {}), (1, {}), (0, {"held_frames": True})]
+    clear = {"clear_frames": True, "recovery": True}
+    assert baseline_candidates(config) == [(0, {}), (1, {}), (0, {"held_frames": True}), (0, clear)]
+    assert needs_recovery(config)
     held = candidate_bc_config(config, 2)
     assert held.seed == config.seed and held.policy_settings == {"held_frames": True}
     assert candidate_label(config, 2) == "seed 0, held_frames" and candidate_label(config, 1) == "seed 1"
@@ -55,17 +58,19 @@ def test_variants_and_seeds_follow_the_layout():
     assert baseline_candidates(ReproduceConfig(train_seeds=3, select_candidates=1)) == [
         (0, {}),
         (0, {"held_frames": True}),
+        (0, clear),
     ]
     assert candidate_seeds(ReproduceConfig(train_seeds=2, select_candidates=5)) == 2
     # settings that the policy lacks make no candidate (the state MLP has no frames)
     assert baseline_candidates(ReproduceConfig(train_seeds=3, policy="state_mlp")) == [(0, {}), (1, {})]
+    assert not needs_recovery(ReproduceConfig(train_seeds=3, policy="state_mlp"))
     # a behaviour-cloning setting in a candidate goes to BCConfig, and makes the collection store
     # recovery rows; without counterfactual executions there are none, and no such candidate
     both_kinds = ReproduceConfig(train_seeds=3, candidate_settings=[{"held_frames": True, "recovery": True}])
     recovered = candidate_bc_config(both_kinds, 2)
     assert recovered.recovery and recovered.policy_settings == {"held_frames": True}
     assert not candidate_bc_config(both_kinds, 0).recovery
-    assert needs_recovery(both_kinds) and not needs_recovery(config)
+    assert needs_recovery(both_kinds) and not needs_recovery(replace(config, candidate_settings=[]))
     assert candidate_label(both_kinds, 2) == "seed 0, held_frames, recovery"
     assert len(baseline_candidates(replace(both_kinds, counterfactuals=0))) == 2
     assert vs["lambda_5"].seeds == (0,) and vs["lambda_10_unfiltered"].seeds == (0,)
@@ -148,10 +153,14 @@ def test_reproduce_end_to_end(tmp_path):
     assert len(evaluation_plan(config)) == sum(len(v.seeds) for v in variants(config).values()) + 2
     # the baseline: the best behaviour-cloning seed by validation rollouts, the same policy under every seed
     selection = json.loads(run.selection("push_buttons").read_text())
-    assert len(selection["validation_success"]) == 3 and selection["episodes"] == 2
-    assert selection["candidates"] == ["seed 0", "seed 1", "seed 0, held_frames"]
+    assert len(selection["validation_success"]) == 4 and selection["episodes"] == 2
+    assert selection["candidates"] == ["seed 0", "seed 1", "seed 0, held_frames", "seed 0, clear_frames, recovery"]
     held = json.loads((run.policy("baseline_candidate", 2, "push_buttons") / "config.json").read_text())
     assert held["policy"]["held_frames"] is True
+    # the fourth imitates the recovery rows that the collection stored beside the counterfactuals
+    clear = json.loads((run.policy("baseline_candidate", 3, "push_buttons") / "config.json").read_text())
+    assert clear["policy"]["clear_frames"] is True and clear["bc_config"]["recovery"] is True
+    assert len(load_recovery(run.dataset, ["push_buttons"])) > 0
     chosen = run.policy("baseline_candidate", selection["chosen_seed"], "push_buttons") / "model.safetensors"
     for s in (0, 1):
         assert (run.policy("baseline", s, "push_buttons") / "model.safetensors").read_bytes() == chosen.read_bytes()
