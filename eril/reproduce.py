@@ -18,16 +18,17 @@ meet different scenes (more distinct scenes per task for the same number of roll
 lambda sweep and the ablations (one training seed, fewer episodes) use the first episodes of
 seed 0's scenes, so they are paired with seed 0 of the main variants.
 
-The baseline is selected, as a user would deploy one: behaviour cloning with ``select_candidates``
-= 2 seeds per task and seed 0 with each of ``candidate_settings`` (the object-frame policy's held
-frames; its clear frames with recovery rows), each candidate rolled out on ``select_episodes`` = 20 validation scenes (seeds no
-evaluation uses), the best kept (``selection/<task>.json``). Training seeds of one configuration
-differ by up to 80 points on a task (full run, seed 1: light_bulb_in 3 / 82 / 9 %); measured
-on 100 scenes per task, best of 3 by 20 rollouts 88.0 % [86.0, 89.7] against seed 0's 81.8 %,
-paired +6.2 points [+4.4, +7.9], at 720 rollouts' cost (about 4 min). Every variant's seed s is
-fine-tuned from the selected baseline with fine-tuning seed s, so the fine-tuned variants'
-intervals hold fine-tuning noise and the comparison is against the policy one would actually
-regularise (the paper fine-tunes one pretrained RVT-2).
+The baseline is selected, as a user would deploy one: behaviour cloning with
+``select_candidates`` = 2 seeds per task and seed 0 with each of ``candidate_settings`` (the
+object-frame policy's held frames; its clear frames with recovery rows), each candidate rolled
+out on ``select_episodes`` = 20 validation scenes (seeds no evaluation uses), the best kept
+(``selection/<task>.json``). Training seeds of one configuration differ by up to 80 points on a
+task (full run, seed 1: light_bulb_in 3 / 82 / 9 %); measured on 100 scenes per task, best of 3
+by 20 rollouts 88.0 % [86.0, 89.7] against seed 0's 81.8 %, paired +6.2 points [+4.4, +7.9], at
+720 rollouts' cost (about 4 min). Every variant's seed s is fine-tuned from the selected
+baseline with fine-tuning seed s, so the fine-tuned variants' intervals hold fine-tuning noise
+and the comparison is against the policy one would actually regularise (the paper fine-tunes one
+pretrained RVT-2).
 
 The constrained formulation's budget is selected the same way (:mod:`eril.finetune.budget`):
 budgets 0.5, 0.2, 0.05 tried loosest first, each fine-tuned policy rolled out on the same 20
