@@ -179,7 +179,8 @@ class ReproduceConfig:
     # body's grasp yaw turned off the other bodies; behaviour cloning also imitates the expert's
     # next key action from the states the counterfactual executions reached, which the collection
     # then stores at no extra simulation): close_jar 69.6 -> 89.2 %, paired +19.6 points
-    # [+8.8, +30.4] on 102 scenes (seed 0 of the seed-0 run's demos); clear frames alone 47 %.
+    # [+8.8, +30.4], stack_cups 63.7 -> 94.1 %, +30.4 [+19.6, +40.2], on 102 scenes each
+    # (seed 0 of the seed-0 run's demos); clear frames alone: close_jar 47 %, stack_cups 38 %.
     candidate_settings: list[dict] = field(
         default_factory=lambda: [{"held_frames": True}, {"clear_frames": True, "recovery": True}]
     )
