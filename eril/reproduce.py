@@ -666,7 +666,7 @@ def reproduce(config: ReproduceConfig, log=print) -> Path:
     )
     if _has_field(CollectConfig, "counterfactuals"):
         collect_config = replace(collect_config, counterfactuals=config.counterfactuals)
-    if config.counterfactuals and needs_recovery(config):
+    if needs_recovery(config):  # (no recovery candidate without counterfactual executions)
         collect_config = replace(collect_config, recovery=True)
     points = make_config(config.bc_config(0).policy, **config.bc.policy_settings).point_cloud_points
     if points:  # a visual policy: its camera clouds are collected with the demos

@@ -122,13 +122,13 @@ def test_recovery_rows_label_the_reached_state_with_the_experts_next_key_action(
     assert len(rec) > 0 and rec["k"].between(1, last).all()
     # Each comes from a perturbed, executable execution of key action k - 1 that kept the flags.
     perturbed = {(r.k, tuple(r.perturbation)) for r in rows.itertuples() if r.motion != "invalid"}
-    for r in rec.itertuples():
-        assert (r.k - 1, tuple(r.perturbation)) in perturbed
-        assert np.any(np.asarray(r.perturbation[:6]) != 0) and not np.any(np.asarray(r.perturbation[6:]))
-        demo = record.key_actions[r.k]
-        assert r.waypoint == demo.waypoint
-        np.testing.assert_array_equal(r.action[7:9], demo.action[7:9])  # the demo's flags
-        assert not np.allclose(r[7], demo.robot_state)  # observation.state: the state reached, not the demo's
+    for _, r in rec.iterrows():
+        assert (r["k"] - 1, tuple(r["perturbation"])) in perturbed
+        assert np.any(np.asarray(r["perturbation"][:6]) != 0) and not np.any(np.asarray(r["perturbation"][6:]))
+        demo = record.key_actions[r["k"]]
+        assert r["waypoint"] == demo.waypoint
+        np.testing.assert_array_equal(r["action"][7:9], demo.action[7:9])  # the demo's flags
+        assert not np.allclose(r["observation.state"], demo.robot_state)  # the state reached, not the demo's
     # The expert lifts the lid straight up from wherever the TCP is: the label follows the state.
     lifts = rec[rec["waypoint"] == "lift"]
     assert len(lifts) > 0
