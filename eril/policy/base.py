@@ -157,6 +157,9 @@ class KeyframePolicy(nn.Module, ABC):
     def fit_normalization(self, batch: dict[str, torch.Tensor]) -> None:  # noqa: B027 (optional hook)
         """Set input/output statistics from the training split before training (optional)."""
 
+    def on_epoch_start(self, epoch: int) -> None:  # noqa: B027 (optional hook)
+        """Called by behaviour cloning before every epoch, a resumed one included (optional)."""
+
     def on_epoch_end(self, epoch: int, train: dict[str, torch.Tensor]) -> None:  # noqa: B027 (optional hook)
         """Called by behaviour cloning after every epoch with the training split (optional)."""
 

@@ -265,6 +265,7 @@ def train_policy(
         disable=None,
     )
     for epoch in bar:
+        policy.on_epoch_start(epoch)
         policy.train()
         order = torch.randperm(n, generator=generator).to(device)
         total = 0.0

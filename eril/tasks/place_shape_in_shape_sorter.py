@@ -134,7 +134,10 @@ class PlaceShapeInShapeSorter(Task):
     name = "place_shape_in_shape_sorter"
     num_variations = 5
     rlbench_keyframes = 5.0
-    yaw_symmetries = {"cube": np.pi / 2, "cylinder": 0.0, "triangular_prism": np.pi, "star": np.pi / 3}
+    # The moon's is its hole's (a half turn): the crescent itself has none, and its grasp is read
+    # from its plain frame, which a policy keeps for every body; the half turn lets a policy turn
+    # the held moon to its hole by the shorter way, as the demo does.
+    yaw_symmetries = {"cube": np.pi / 2, "cylinder": 0.0, "triangular_prism": np.pi, "star": np.pi / 3, "moon": np.pi}
     graspable = SHAPES
     root_x = (0.26, 0.30)
     root_y = (0.02, 0.06)

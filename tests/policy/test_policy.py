@@ -9,6 +9,7 @@ from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
 from eril.errors import ErilError
 from eril.policy import DEFAULT_POLICY, registered_policies
+from eril.policy.base import PolicyConfigError
 from eril.policy.checkpoint import PolicyCheckpointError, load_policy, save_policy
 from eril.policy.data import attach_clouds, policy_batch
 from eril.policy.factory import UnknownPolicyError, make_config, make_policy, policy_names
@@ -440,3 +441,91 @@ def test_clear_frames_turn_the_hand_off_a_body_its_footprint_would_hit_and_keep_
     assert np.linalg.norm(np.maximum(local, 0)) >= policy.config.clear_margin - 1e-3
     # Clear already: the TCP's yaw is kept.
     assert torch.allclose(yaw[1, clear], yaw[1, tcp], atol=1e-5)
+
+
+def test_held_rotation_turns_the_held_body_to_the_frame_by_the_shorter_way_and_the_hand_keeps_its_grasp():
+    from eril.data.schema import STATE_DIM
+    from eril.policy.object_frame.modeling_object_frame import quat_wxyz_yaw, yaw_matrix
+
+    pose = ("x", "y", "z", "qw", "qx", "qy", "qz")
+    names = [f"{body}.{c}" for body in ("task_root", "cube", "cylinder", "moon") for c in pose]
+    config = make_config(
+        "object_frame",
+        task="t",
+        num_variations=1,
+        task_state_names=names,
+        symmetries={"cube": np.pi / 2, "cylinder": 0.0},
+        held_frames=True,
+    )
+    with pytest.raises(PolicyConfigError, match="held_frames"):
+        dataclasses.replace(config, held_frames=False, held_rotation=True)
+    policy = make_policy(dataclasses.replace(config, held_rotation=True)).eval()
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.zero_()  # every frame predicts its own origin and attitude
+    root = policy.frame_names.index("task_root+held")
+    hand_yaw = 0.9
+    robot = torch.zeros(3, STATE_DIM)
+    robot[:, 14:17] = torch.tensor([0.4, 0.1, 1.0])
+    robot[:, 17:21] = torch.tensor([0.0, 0.0, np.sin(hand_yaw / 2), np.cos(hand_yaw / 2)])  # xyzw
+    task = torch.zeros(3, len(names))
+    for b in range(4):
+        task[:, 7 * b + 3] = 1.0  # identity quaternions (wxyz)
+    task[:, 7:10] = task[:, 14:17] = task[:, 21:24] = torch.tensor([2.0, 2.0, 0.0])  # far from the hand
+    body_yaw = 0.9 + 1.2  # each sample holds another body, turned 1.2 rad from the hand
+    for b, name in enumerate(("cube", "cylinder", "moon")):
+        i = names.index(f"{name}.x")
+        task[b, i : i + 3] = robot[b, 14:17] + torch.tensor([0.0, 0.01, -0.1])
+        task[b, i + 3 : i + 7] = torch.tensor([np.cos(body_yaw / 2), 0.0, 0.0, np.sin(body_yaw / 2)])  # wxyz
+    with torch.no_grad():
+        frames = policy.frame_predictions(
+            {"robot_state": robot, "task_state": task, "k": torch.zeros(3), "variation": torch.zeros(3)}
+        )
+    tcp_target = frames["rotation"][:, policy.active_frame_names.index("task_root+held")]
+    tcp_rot = quat_xyzw_to_matrix(robot[:, 17:21])
+    body_rot = yaw_matrix(torch.full((3,), body_yaw))
+    turned = tcp_target @ tcp_rot.transpose(-1, -2) @ body_rot  # the held body, carried by the hand
+    turned_yaw = torch.atan2(turned[:, 1, 0], turned[:, 0, 0])
+    target_yaw = quat_wxyz_yaw(frames["rotation"].new_tensor([1.0, 0.0, 0.0, 0.0]))  # the root's: 0
+    wrist = tcp_target @ tcp_rot.transpose(-1, -2)
+    wrist_turn = torch.atan2(wrist[:, 1, 0], wrist[:, 0, 0])
+    # The cube: turned to the root's yaw modulo its quarter turn, by the shortest of the four ways.
+    assert abs(float(torch.remainder(turned_yaw[0] - target_yaw + np.pi / 4, np.pi / 2) - np.pi / 4)) < 1e-4
+    assert abs(float(wrist_turn[0])) <= np.pi / 4 + 1e-4
+    # The cylinder (any yaw): the hand is not turned.
+    assert torch.allclose(tcp_target[1], tcp_rot[1], atol=1e-5)
+    # The moon (no symmetry declared): turned exactly to the root's yaw.
+    assert abs(float(turned_yaw[2] - target_yaw)) < 1e-4
+    plain_root = frames["rotation"][:, policy.active_frame_names.index("task_root")]
+    assert root >= 0 and not torch.allclose(plain_root, tcp_target)
+    # Training judges a held frame by where it puts the body: its TCP shift made with the demo's
+    # rotation, whatever rotation frame is executed.
+    action = torch.zeros(3, 9)
+    action[:, 3:7] = torch.tensor([0.0, 0.0, np.sin(0.2), np.cos(0.2)])  # the demo's hand: yaw 0.4 (xyzw)
+    taught = policy._teacher_held_shift(frames, action)
+    offset = frames["held_shift"]["offset"]
+    column = policy.active_frame_names.index("task_root+held")
+    demo_rot = quat_xyzw_to_matrix(action[:, 3:7])
+    origin = task[:, 0:3]
+    carried = origin + torch.einsum("bij,bj->bi", demo_rot, offset)
+    assert torch.allclose(taught["position"][:, column], carried, atol=1e-5)
+    plain = policy.active_frame_names.index("task_root")
+    assert torch.allclose(taught["position"][:, plain], frames["position"][:, plain])
+
+
+def test_the_frame_competition_is_annealed_from_a_high_temperature_during_behaviour_cloning_only():
+    pose = ("x", "y", "z", "qw", "qx", "qy", "qz")
+    names = [f"{body}.{c}" for body in ("task_root", "cube") for c in pose]
+    config = make_config("object_frame", task="t", num_variations=1, task_state_names=names)
+    with pytest.raises(PolicyConfigError, match="anneal_from"):
+        dataclasses.replace(config, anneal_from=0.5)
+    policy = make_policy(dataclasses.replace(config, anneal_from=100.0, anneal_epochs=10))
+    assert policy.temperature == 1.0  # a loaded policy (fine-tuning) competes at the final temperature
+    temperatures = []
+    for epoch in (0, 5, 10, 50):
+        policy.on_epoch_start(epoch)
+        temperatures.append(policy.temperature)
+    assert temperatures == pytest.approx([100.0, 10.0, 1.0, 1.0])
+    plain = make_policy(config)
+    plain.on_epoch_start(0)
+    assert plain.temperature == 1.0

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from eril.policy.base import PolicyConfig
+from eril.policy.base import PolicyConfig, PolicyConfigError
 
 
 @dataclass
@@ -42,6 +42,14 @@ class ObjectFrameConfig(PolicyConfig):
     # seed 0 (34 paired scenes) place_wine 50 -> 79 %, light_bulb_in 71 -> 91 %, but stack_cups
     # 74 -> 32 %, turn_tap 100 -> 56 %; eril reproduce offers it as a baseline candidate instead.
     held_frames: bool = False
+    # Held frames also turn the held object: a held frame's rotation is where the held body turns
+    # to (its yaw taken modulo the body's symmetry, the equivalent nearest the prediction: the
+    # wrist turns least), and the hand follows from how the body sits in it now; and held frames
+    # are trained on where they put the object (their TCP shift uses the demo's rotation, not the
+    # executed one, so a rotation error elsewhere does not count against a frame that places the
+    # object right). The shape sorter's drop yaw (the shape aligned to its hole, the hand keeping
+    # its grasp) is a constant in the sorter's frame this way and in no frame otherwise.
+    held_rotation: bool = False
     residual_bound: float = 0.5  # the scene's correction stays within this (offset units: 5 cm; 6-D rotation)
     residual_penalty: float = 1.0  # L1 weight on the scene-dependent part of the offsets (units: 0.1 m)
     position_scale: float = 0.01  # m: a position error this large costs 1
@@ -50,6 +58,13 @@ class ObjectFrameConfig(PolicyConfig):
     # Relaxed winner-take-all over frames: softmin temperature (loss units) and the share of the
     # (L1) loss every frame keeps, so that no frame is starved before it is any good.
     temperature: float = 1.0
+    # Annealed: behaviour cloning starts at anneal_from (0: no annealing) and lowers the softmin's
+    # temperature geometrically to ``temperature`` over anneal_epochs, so every frame learns its
+    # best fit before the competition (an exact frame that starts 6 cm off, as the sorter's held
+    # frame for the drop, is otherwise never learned: a frame fitting the demos' states within
+    # 3 mm wins it at epoch 0 and keeps the gradient).
+    anneal_from: float = 0.0
+    anneal_epochs: int = 100
     # What the frames compete on, for the position and for the rotation: "base" (the context-only
     # prediction: a frame wins where the target is a fixed offset in it) or "mean" (of the base
     # and the base + scene residual: a rotation such as turn_tap's grasp yaw, centred in the
@@ -66,3 +81,13 @@ class ObjectFrameConfig(PolicyConfig):
     # (400 = 20 cm at 1 cm per unit) stop being computed (0: never prune).
     prune_after_epochs: int = 80
     prune_above: float = 400.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.anneal_from and (self.anneal_from < self.temperature or self.anneal_epochs < 1):
+            raise PolicyConfigError(
+                f"anneal_from ({self.anneal_from}) must be 0 (off) or at least temperature ({self.temperature}), "
+                f"with anneal_epochs ({self.anneal_epochs}) at least 1"
+            )
+        if self.held_rotation and not self.held_frames:
+            raise PolicyConfigError("held_rotation turns the held frames: it needs held_frames=True as well")

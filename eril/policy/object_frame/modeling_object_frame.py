@@ -220,6 +220,8 @@ class ObjectFramePolicy(KeyframePolicy):
         )
         self.register_buffer("scalar_mean", torch.zeros(len(scalars)))
         self.register_buffer("scalar_std", torch.ones(len(scalars)))
+        # The softmin's temperature now (behaviour cloning anneals it, see on_epoch_start).
+        self.temperature = config.temperature
         self.register_buffer("frame_eye", torch.eye(n_frames))
         # Frames still computed: after a warm-up, frames that never place a training target
         # well are dropped (stack_blocks offers 28, four distractors among them), which makes
@@ -232,6 +234,9 @@ class ObjectFramePolicy(KeyframePolicy):
         body = [f[1] if f[0] == "pose" and f[5] else -1 for f in frames]
         self.register_buffer("frame_body", torch.tensor(body, dtype=torch.long), persistent=False)
         self.register_buffer("held_body_ids", torch.tensor(self.held_bodies, dtype=torch.long), persistent=False)
+        # Yaw symmetry of every pose body (rad; 0: any yaw; 2 pi: none), for held rotations.
+        symmetry = [config.symmetries.get(n, TWO_PI) for n in self.pose_names]
+        self.register_buffer("body_symmetry", torch.tensor(symmetry, dtype=torch.float32), persistent=False)
 
     def _frame_name(self, frame: tuple[str, int, str, float, bool, bool]) -> str:
         kind, i, reference, symmetry, full, held = frame
@@ -365,6 +370,15 @@ class ObjectFramePolicy(KeyframePolicy):
         self.train(was_training)
         return dropped
 
+    def on_epoch_start(self, epoch: int) -> None:
+        config = self.config
+        if config.anneal_from and epoch < config.anneal_epochs:
+            self.temperature = config.anneal_from * (config.temperature / config.anneal_from) ** (
+                epoch / config.anneal_epochs
+            )
+        else:
+            self.temperature = config.temperature
+
     def on_epoch_end(self, epoch: int, train: dict[str, torch.Tensor]) -> None:
         if epoch + 1 == self.config.prune_after_epochs:
             self.prune_frames(train)
@@ -440,6 +454,28 @@ class ObjectFramePolicy(KeyframePolicy):
         held = bodies[torch.arange(len(nearest)), nearest]
         return torch.einsum("bji,bj->bi", tcp_rot, tcp_pos - held), self.held_body_ids[nearest]
 
+    def _held_rotation(
+        self, rotation: torch.Tensor, batch: dict[str, torch.Tensor], body: torch.Tensor
+    ) -> torch.Tensor:
+        """TCP rotations (B, F, 3, 3) that turn the held body (index ``body``, (B,)) to ``rotation``.
+
+        ``rotation`` is the body's target attitude (upright frames: a yaw). The hand keeps how it
+        holds the body: its rotation relative to the body's upright frame now, with the body's yaw
+        taken as the equivalent under its symmetry nearest the target's (so the wrist turns
+        least, as the demos turn it; a body of revolution: the hand is not turned at all).
+        """
+        robot, task = batch["robot_state"], batch["task_state"]
+        tcp_rot = quat_xyzw_to_matrix(robot[:, 17:21])
+        pose = task[:, self.pose_index][torch.arange(len(body)), body]  # (B, 7) xyz wxyz
+        body_yaw = quat_wxyz_yaw(pose[:, 3:7])[:, None]  # (B, 1)
+        target_yaw = torch.atan2(rotation[..., 1, 0], rotation[..., 0, 0])  # (B, F), the x axis' heading
+        symmetry = self.body_symmetry[body][:, None]
+        step = torch.where(symmetry == 0, torch.ones_like(symmetry), symmetry)
+        equivalent = body_yaw + step * torch.round((target_yaw - body_yaw) / step)
+        equivalent = torch.where(symmetry == 0, target_yaw, equivalent)
+        hand_in_body = yaw_matrix(-equivalent) @ tcp_rot[:, None]  # (B, F, 3, 3)
+        return rotation @ hand_in_body
+
     # ------------------------------------------------------------------ model
     def frame_predictions(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Every active frame's prediction: position (B, F, 3) [m, world], rotation (B, F, 3, 3),
@@ -466,17 +502,24 @@ class ObjectFramePolicy(KeyframePolicy):
         position, rotation = place(out)
         base_position, base_rotation = place(base)
         held = self.frame_held[active]
+        held_shift = None
         if held.any():
+            offset, body = self._held_offset(batch)
+            # A held frame of the held body itself is its plain frame again (no shift, no turn).
+            shifted = held[None, :] & (self.frame_body[active][None, :] != body[:, None])
+            if self.config.held_rotation:
+                turn = shifted[..., None, None]
+                rotation = torch.where(turn, self._held_rotation(rotation, batch, body), rotation)
+                base_rotation = torch.where(turn, self._held_rotation(base_rotation, batch, body), base_rotation)
             # The TCP target of a held frame uses the rotation that is executed (the best rotation
             # frame's; detached: the position loss must not turn the hand).
             pick = torch.arange(rotation.shape[0])
             executed = rotation[pick, scores[..., 1].argmax(dim=-1)].detach()
-            offset, body = self._held_offset(batch)
-            # A held frame of the held body itself is its plain frame again (no shift).
-            shifted = held[None, :] & (self.frame_body[active][None, :] != body[:, None])
             shift = torch.einsum("bij,bj->bi", executed, offset)[:, None] * shifted[..., None]
             position, base_position = position + shift, base_position + shift
+            held_shift = {"mask": shifted, "offset": offset, "executed": executed}
         return {
+            "held_shift": held_shift,
             "position": position,
             "rotation": rotation,
             "gripper_logit": out[..., 9],
@@ -524,10 +567,26 @@ class ObjectFramePolicy(KeyframePolicy):
         )
         return {"position": position, "rotation": rotation, "flags": gripper + collision}
 
+    @staticmethod
+    def _teacher_held_shift(frames: dict, target: torch.Tensor) -> dict:
+        """Held frames' positions with their TCP shift made by the demo's rotation rather than the
+        executed one: a held frame is judged by where it puts the object (the demo's TCP target
+        is where the object goes, shifted by the demo's rotation), not by the rotation frame's
+        error, which would otherwise make a frame that places the object exactly lose to one
+        that fits the TCP target by its residual."""
+        held = frames["held_shift"]
+        target_rot = quat_xyzw_to_matrix(target[:, 3:7])
+        correction = torch.einsum("bij,bj->bi", target_rot - held["executed"], held["offset"])
+        correction = correction[:, None] * held["mask"][..., None]
+        base = {**frames["base"], "position": frames["base"]["position"] + correction}
+        return {**frames, "position": frames["position"] + correction, "base": base}
+
     def imitation_loss(self, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
         config = self.config
         target = batch["action"]
         frames = output.extras["frames"]
+        if config.held_rotation and frames["held_shift"] is not None:
+            frames = self._teacher_held_shift(frames, target)
         per_frame = self._per_frame_loss(frames, target)
         # Two paths per frame: the context alone (base) and base + scene residual. Training both
         # makes the base place constant offsets exactly; choosing frames by the base (or the mean
@@ -542,12 +601,12 @@ class ObjectFramePolicy(KeyframePolicy):
             return (per_frame_base[name] if on == "base" else 0.5 * where[name]).detach()
 
         position_loss = select("position", config.position_select_on) + select("flags", config.position_select_on)
-        w_position = torch.softmax(-position_loss / config.temperature, dim=-1)
+        w_position = torch.softmax(-position_loss / self.temperature, dim=-1)
         # A rotation frame that also places the target is preferred (the shape's own frame turns the
         # hand to the shape's faces and holds its centre; another shape's canonical yaw may turn
         # the hand nearly as well by chance): a small share of the position loss breaks such ties.
         rotation_loss = select("rotation", config.rotation_select_on) + config.rotation_position_share * position_loss
-        w_rotation = torch.softmax(-rotation_loss / config.temperature, dim=-1)
+        w_rotation = torch.softmax(-rotation_loss / self.temperature, dim=-1)
         total = sum(per_frame.values())
         total_base = sum(per_frame_base.values())
         # The uniform share on sqrt(L) (an L1 error in units of 1 cm / 5 deg): every frame keeps
