@@ -20,7 +20,8 @@ seed 0's scenes, so they are paired with seed 0 of the main variants.
 
 The baseline is selected, as a user would deploy one: behaviour cloning with
 ``select_candidates`` = 2 seeds per task and seed 0 with each of ``candidate_settings`` (the
-object-frame policy's held frames; its clear frames with recovery rows), each candidate rolled
+object-frame policy's held frames; its clear frames with recovery rows; both, with held frames
+that turn the held body and an annealed frame competition), each candidate rolled
 out on ``select_episodes`` = 20 validation scenes (seeds no evaluation uses), the best kept
 (``selection/<task>.json``). Training seeds of one configuration differ by up to 80 points on a
 task (full run, seed 1: light_bulb_in 3 / 82 / 9 %); measured on 100 scenes per task, best of 3
@@ -181,8 +182,17 @@ class ReproduceConfig:
     # then stores at no extra simulation): close_jar 69.6 -> 89.2 %, paired +19.6 points
     # [+8.8, +30.4], stack_cups 63.7 -> 94.1 %, +30.4 [+19.6, +40.2], on 102 scenes each
     # (seed 0 of the seed-0 run's demos); clear frames alone: close_jar 47 %, stack_cups 38 %.
+    # All of it: clear frames, held frames that also turn the held body, the frame competition
+    # annealed, recovery rows (eril.policy.object_frame: held_rotation, anneal_from):
+    # place_shape_in_shape_sorter 45.1 -> 83.3 %, paired +38.2 points [+26.5, +49.0] against held
+    # frames with recovery rows (102 scenes, the same demos; without clear frames 74.5 %); but
+    # close_jar 82.4 % against clear frames with recovery rows' 89.2, -6.9 [-16.7, +2.9].
     candidate_settings: list[dict] = field(
-        default_factory=lambda: [{"held_frames": True}, {"clear_frames": True, "recovery": True}]
+        default_factory=lambda: [
+            {"held_frames": True},
+            {"clear_frames": True, "recovery": True},
+            {"clear_frames": True, "held_frames": True, "held_rotation": True, "anneal_from": 1e4, "recovery": True},
+        ]
     )
     # The constrained formulation's budget per task, success-constrained (eril.finetune.budget):
     # loosest first, the first whose fine-tuned policy solves at least the baseline's validation

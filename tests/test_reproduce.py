@@ -49,7 +49,8 @@ def test_variants_and_seeds_follow_the_layout():
     # of candidate_settings (held frames), copied to every seed
     assert candidate_seeds(config) == 2 and selects_baseline(config)
     clear = {"clear_frames": True, "recovery": True}
-    assert baseline_candidates(config) == [(0, {}), (1, {}), (0, {"held_frames": True}), (0, clear)]
+    turned = {"clear_frames": True, "held_frames": True, "held_rotation": True, "anneal_from": 1e4, "recovery": True}
+    assert baseline_candidates(config) == [(0, {}), (1, {}), (0, {"held_frames": True}), (0, clear), (0, turned)]
     assert needs_recovery(config)
     held = candidate_bc_config(config, 2)
     assert held.seed == config.seed and held.policy_settings == {"held_frames": True}
@@ -59,6 +60,7 @@ def test_variants_and_seeds_follow_the_layout():
         (0, {}),
         (0, {"held_frames": True}),
         (0, clear),
+        (0, turned),
     ]
     assert candidate_seeds(ReproduceConfig(train_seeds=2, select_candidates=5)) == 2
     # settings that the policy lacks make no candidate (the state MLP has no frames)
@@ -153,14 +155,22 @@ def test_reproduce_end_to_end(tmp_path):
     assert len(evaluation_plan(config)) == sum(len(v.seeds) for v in variants(config).values()) + 2
     # the baseline: the best behaviour-cloning seed by validation rollouts, the same policy under every seed
     selection = json.loads(run.selection("push_buttons").read_text())
-    assert len(selection["validation_success"]) == 4 and selection["episodes"] == 2
-    assert selection["candidates"] == ["seed 0", "seed 1", "seed 0, held_frames", "seed 0, clear_frames, recovery"]
+    assert len(selection["validation_success"]) == 5 and selection["episodes"] == 2
+    assert selection["candidates"] == [
+        "seed 0",
+        "seed 1",
+        "seed 0, held_frames",
+        "seed 0, clear_frames, recovery",
+        "seed 0, clear_frames, held_frames, held_rotation, anneal_from=10000.0, recovery",
+    ]
     held = json.loads((run.policy("baseline_candidate", 2, "push_buttons") / "config.json").read_text())
     assert held["policy"]["held_frames"] is True
     # the fourth imitates the recovery rows that the collection stored beside the counterfactuals
     clear = json.loads((run.policy("baseline_candidate", 3, "push_buttons") / "config.json").read_text())
     assert clear["policy"]["clear_frames"] is True and clear["bc_config"]["recovery"] is True
     assert len(load_recovery(run.dataset, ["push_buttons"])) > 0
+    turned = json.loads((run.policy("baseline_candidate", 4, "push_buttons") / "config.json").read_text())
+    assert turned["policy"]["held_rotation"] is True and turned["policy"]["anneal_from"] == 1e4
     chosen = run.policy("baseline_candidate", selection["chosen_seed"], "push_buttons") / "model.safetensors"
     for s in (0, 1):
         assert (run.policy("baseline", s, "push_buttons") / "model.safetensors").read_bytes() == chosen.read_bytes()
