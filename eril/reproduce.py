@@ -58,8 +58,11 @@ baseline's target) ~240/min. The quick run's evaluation stage with the object-fr
 Full run, as set here: main variants (baseline, lambda = 0, lambda = 10) 3 seeds x 34 x 12 =
 3,672 episodes, the 3 other formulations 34 x 12 = 1,224, the sweep (5, 50, 200) and 2 ablations
 x 20 x 12 = 1,200, data efficiency (10, 25, 50 demos; 100 is candidate seed 0) 4 x 20 x 12 =
-960, selection 2 x 20 x 12 = 480 (during training). Fine-tuned policies that kept the pretrained
-weights reuse the baseline's episodes.
+960, selection 5 candidates x 20 x 12 = 1,200 (during training). Fine-tuned policies that kept the
+pretrained weights reuse the baseline's episodes. The two candidates added on 2026-12-17/18 (clear
+frames with recovery rows; "all") cost 87 CPU-minutes of behaviour cloning on 7 of the 12 tasks
+of the seed-2 data (stack_blocks 14 + 24 min): about 1 h more on 2 workers, not yet measured in
+a whole run.
 
 Measured on 2026-12-17, full run at seed 0 (2 cores, object-frame baseline):
 - Collection, 100 demos x 12 tasks with 2 counterfactuals per key action: 43.5 min, with a
