@@ -117,7 +117,7 @@ from eril.policy.checkpoint import install_checkpoint, load_policy
 from eril.policy.data import attach_clouds, policy_batch
 from eril.policy.factory import config_class, make_config
 from eril.policy.multitask import train_multitask_policies
-from eril.policy.run import train_task_policy
+from eril.policy.run import finish_task_policy, train_task_policy
 from eril.policy.train import BCConfig
 from eril.predictor.run import train_task_predictor
 from eril.predictor.train import PredictorConfig, task_rows
@@ -170,6 +170,10 @@ class ReproduceConfig:
     # single training seed, or a multi-task policy): no selection, seed s of every variant is
     # fine-tuned from behaviour-cloning seed s.
     select_episodes: int = 20
+    # Candidates train this many epochs, are validated, and only the chosen one trains on to the
+    # end (the same weights as a training that never paused: eril.policy.run.finish_task_policy);
+    # 0: every candidate trains to the end. SELECT_EPOCH_NOTE says what it was measured to do.
+    select_epoch: int = 100
     # How many behaviour-cloning seeds are candidates for the selection (seeds 0..N-1; at most
     # train_seeds). 2 keeps the full run in its budget: one candidate of the largest task costs
     # about 5 CPU minutes.
@@ -226,6 +230,8 @@ class ReproduceConfig:
         for name in names:
             if getattr(self, name) < 1:
                 raise ErilError(f"reproduce: {name} must be at least 1, got {getattr(self, name)}")
+        if self.select_epoch < 0:
+            raise ErilError(f"reproduce: select_epoch must be 0 (no pause) or more, got {self.select_epoch}")
         if self.select_episodes < 0:
             raise ErilError(f"reproduce: select_episodes must be 0 (no selection) or more, got {self.select_episodes}")
         if self.budgets:
@@ -441,7 +447,9 @@ def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
     Validation scenes: :data:`eril.policy.selection.VALIDATION_SEED_OFFSET` (never an evaluation's
     or a demo's). Ties go to the earlier candidate. Deterministic (rollouts are), so a rerun after a
     kill chooses the same one; ``selection/<task>.json`` records it. Returns the chosen candidate
-    (:func:`baseline_candidates`).
+    (:func:`baseline_candidates`). Candidates paused at ``select_epoch`` (:func:`pauses_candidates`):
+    the chosen one trains on to the end into the baseline, and the record adds the finished
+    baseline's own validation figure (``baseline_validation_success``).
     """
     from eril.evaluate.rollout import checkpoint_digest
     from eril.policy.selection import validation_success
@@ -466,9 +474,43 @@ def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
         }
         write_bytes_atomic(json.dumps(record, indent=2).encode(), record_path)
     chosen = int(record["chosen_seed"])
+    candidate = run.policy(layout.CANDIDATE, chosen, task)
+    if pauses_candidates(config):  # the chosen candidate trains on to the end, the others stay paused
+        frame = load_key_actions(run.dataset, [task])
+        info = read_info(run.dataset)["tasks"][task]
+        bc = candidate_bc_config(config, chosen)
+        finish_task_policy(frame, info, task, candidate, run.policy(layout.BASELINE, 0, task), bc, run.dataset)
+        candidate = run.policy(layout.BASELINE, 0, task)
+        # The finished baseline's own validation figure (the constrained budget is held to it).
+        digest = checkpoint_digest(candidate)
+        if record.get("baseline_sha256") != digest:
+            policy, _ = load_policy(candidate)
+            success = validation_success(policy, task, config.select_episodes, seed=config.seed)
+            record = {**record, "baseline_validation_success": success, "baseline_sha256": digest}
+            write_bytes_atomic(json.dumps(record, indent=2).encode(), record_path)
     for s in range(config.train_seeds):
-        install_checkpoint(run.policy(layout.CANDIDATE, chosen, task), run.policy(layout.BASELINE, s, task))
+        if run.policy(layout.BASELINE, s, task) != candidate:
+            install_checkpoint(candidate, run.policy(layout.BASELINE, s, task))
     return chosen
+
+
+def pauses_candidates(config: ReproduceConfig) -> bool:
+    """Whether the baseline candidates train ``select_epoch`` epochs only until one is chosen."""
+    return selects_baseline(config) and config.select_epoch > 0
+
+
+def full_demo_point(config: ReproduceConfig, run: RunLayout) -> tuple[RunLayout, str]:
+    """Where the data-efficiency curve's point at ``config.demos`` lives: (layout, variant).
+
+    The curve's points are behaviour-cloning seed 0 of the default settings, trained to the end;
+    a selected baseline is the best of several candidates, so with selection the point is candidate
+    0 (or, when the candidates were paused for the selection, candidate 0 trained to the end into
+    ``data_efficiency/demos_<n>``)."""
+    if pauses_candidates(config):
+        return run.data_efficiency(config.demos), layout.BASELINE
+    if selects_baseline(config):
+        return run, layout.CANDIDATE
+    return run, layout.BASELINE
 
 
 def selects_budget(config: ReproduceConfig) -> bool:
@@ -486,8 +528,9 @@ def select_constrained_budget(
     baseline_success = None
     if selects_baseline(config) and run.selection(task).exists():
         record = json.loads(run.selection(task).read_text())
-        if record.get("episodes") == config.select_episodes:
-            baseline_success = float(record["validation_success"][int(record["chosen_seed"])])
+        if record.get("episodes") == config.select_episodes:  # the finished baseline's, where paused
+            chosen = record["validation_success"][int(record["chosen_seed"])]
+            baseline_success = float(record.get("baseline_validation_success", chosen))
     return select_budget(
         frame,
         task,
@@ -543,12 +586,12 @@ def _train_task(config: ReproduceConfig, task: str) -> str:
     selected = selects_baseline(config)
     trained_as = layout.CANDIDATE if selected else layout.BASELINE
     n_trained = len(baseline_candidates(config)) if selected else config.train_seeds
+    pause = config.select_epoch if pauses_candidates(config) else None
     for s in range(0 if multitask else n_trained):
         directory = run.policy(trained_as, s, task)
         bc = candidate_bc_config(config, s) if selected else config.bc_config(s)
-        train_task_policy(frame, info["tasks"][task], task, directory, bc, dataset=run.dataset)
-    if selected:
-        select_baseline(config, run, task)
+        train_task_policy(frame, info["tasks"][task], task, directory, bc, dataset=run.dataset, pause_after=pause)
+    chosen = select_baseline(config, run, task) if selected else None
     # 3. the internal-features predictor: inputs extended with baseline seed 0's hidden features
     internal = _train_internal_predictor(config, run, rows, task)
     # 4. fine-tuned variants
@@ -577,6 +620,15 @@ def _train_task(config: ReproduceConfig, task: str) -> str:
             subset = frame[frame["episode"] < n]
             directory = run.data_efficiency(n).policy(layout.BASELINE, 0, task)
             train_task_policy(subset, info["tasks"][task], task, directory, config.bc_config(0), dataset=run.dataset)
+        elif n == config.demos and pause is not None:  # candidate 0 to the end (the baseline if chosen)
+            where, name = full_demo_point(config, run)
+            directory = where.policy(name, 0, task)
+            if chosen == 0:
+                install_checkpoint(run.policy(layout.BASELINE, 0, task), directory)
+            else:
+                paused = run.policy(layout.CANDIDATE, 0, task)
+                bc = config.bc_config(0)
+                finish_task_policy(frame, info["tasks"][task], task, paused, directory, bc, run.dataset)
     return task
 
 
@@ -626,7 +678,8 @@ def evaluation_plan(config: ReproduceConfig) -> list[tuple[str, RunLayout, int, 
             plan.append((layout.BASELINE, run.data_efficiency(n), 0, config.data_efficiency_episodes))
         elif selects_baseline(config):
             # The curve's point at every demo is behaviour-cloning seed 0 too, not the best of several.
-            plan.append((layout.CANDIDATE, run, 0, config.data_efficiency_episodes))
+            where, name = full_demo_point(config, run)
+            plan.append((name, where, 0, config.data_efficiency_episodes))
     return plan
 
 

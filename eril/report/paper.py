@@ -495,13 +495,15 @@ def internal_table(ctx: ReportContext) -> str:
 
 def data_efficiency_section(ctx: ReportContext) -> str:
     """Success of the baseline (training seed 0) against demos per task, with intervals."""
-    from eril.reproduce import data_efficiency_points, selects_baseline
+    from eril.reproduce import data_efficiency_points, full_demo_point
 
     points = []
     for n in data_efficiency_points(ctx.config):
-        where = ctx.run if n == ctx.config.demos else ctx.run.data_efficiency(n)
         # At every demo a selected baseline is the best of several seeds: the curve takes seed 0.
-        name = layout.CANDIDATE if n == ctx.config.demos and selects_baseline(ctx.config) else layout.BASELINE
+        if n == ctx.config.demos:
+            where, name = full_demo_point(ctx.config, ctx.run)
+        else:
+            where, name = ctx.run.data_efficiency(n), layout.BASELINE
         evals = ctx.evals(name, where)[:1]  # seed 0
         if evals:
             points.append((n, variant_figures(evals, ctx.tasks)))
