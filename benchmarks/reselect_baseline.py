@@ -4,10 +4,10 @@
 
 ``REF_RUN`` is a finished ``eril reproduce`` directory. ``DATASET`` holds the same demos
 re-collected with recovery rows (``eril collect --seed <run seed> --counterfactuals 2
---recovery``; checked here: the key actions must be identical). The run's own candidates are
-copied into ``OUT``. The candidates that today's ``ReproduceConfig.candidate_settings`` adds are
-trained with the run's settings. ``eril.reproduce.select_baseline`` then chooses among all of
-them on the run's 20 validation scenes. The reused candidates must reproduce their recorded
+--recovery``; checked here: the key actions must be identical). The run's own candidates that
+today's list names (matched by label) are copied into ``OUT``; the others that today's
+``ReproduceConfig`` names are trained with the run's settings. ``eril.reproduce.select_baseline``
+then chooses among all of them on the run's 20 validation scenes. The reused candidates must reproduce their recorded
 validation figures, which checks that the rollouts are deterministic. Tasks not re-selected keep
 the run's baseline. The baseline is then evaluated on the run's scenes (repeat s = 0..2, 34
 episodes each); where it is the run's checkpoint the run's episodes are reused (``reuse_from``),
@@ -52,7 +52,13 @@ def reselect(ref: Path, out: Path, dataset: Path, tasks: list[str] | None, worke
     from eril.layout import RunLayout
     from eril.policy.checkpoint import install_checkpoint
     from eril.policy.run import train_task_policy
-    from eril.reproduce import ReproduceConfig, baseline_candidates, candidate_bc_config, select_baseline
+    from eril.reproduce import (
+        ReproduceConfig,
+        baseline_candidates,
+        candidate_bc_config,
+        candidate_label,
+        select_baseline,
+    )
 
     torch.set_num_threads(1)
     ref_config = json.loads((ref / "reproduce_config.json").read_text())
@@ -70,19 +76,23 @@ def reselect(ref: Path, out: Path, dataset: Path, tasks: list[str] | None, worke
             continue
         _check_same_demos(dataset, ref_run.dataset, task)
         old = json.loads(ref_run.selection(task).read_text())
-        n_ref = len(old["validation_success"])
+        # The run's candidates by name (a record without names had seeds only).
+        old_labels = old.get("candidates") or [f"seed {c}" for c in range(len(old["validation_success"]))]
+        reused = {}  # today's candidate index -> the run's
         frame = load_key_actions(dataset, [task])
         for c in range(len(baseline_candidates(config))):
             directory = run.policy(layout.CANDIDATE, c, task)
-            if c < n_ref:
+            label = candidate_label(config, c)
+            if label in old_labels:
+                reused[c] = old_labels.index(label)
                 if not directory.exists():
-                    shutil.copytree(ref_run.policy(layout.CANDIDATE, c, task), directory)
+                    shutil.copytree(ref_run.policy(layout.CANDIDATE, reused[c], task), directory)
                 continue
             bc = candidate_bc_config(config, c)
             train_task_policy(frame, info["tasks"][task], task, directory, bc, dataset=dataset)
         chosen = select_baseline(config, run, task)
         record = json.loads(run.selection(task).read_text())
-        if record["validation_success"][:n_ref] != old["validation_success"]:
+        if any(record["validation_success"][c] != old["validation_success"][r] for c, r in reused.items()):
             raise SystemExit(f"{task}: the reused candidates did not reproduce their validation figures")
         print(f"{task}: validation {record['validation_success']} -> {record['candidates'][chosen]}", flush=True)
     for s in range(ref_config["train_seeds"]):

@@ -18,12 +18,13 @@ meet different scenes (more distinct scenes per task for the same number of roll
 lambda sweep and the ablations (one training seed, fewer episodes) use the first episodes of
 seed 0's scenes, so they are paired with seed 0 of the main variants.
 
-The baseline is selected, as a user would deploy one: behaviour cloning with
-``select_candidates`` = 2 seeds per task and seed 0 with each of ``candidate_settings`` (the
+The baseline is selected, as a user would deploy one: behaviour-cloning seed 0 of the default
+settings (``select_candidates`` = 1 seed) and of each of ``candidate_settings`` (the
 object-frame policy's held frames; its clear frames with recovery rows; both, with held frames
-that turn the held body and an annealed frame competition), each candidate rolled
+that turn the held body and an annealed frame competition), 4 candidates per task, each rolled
 out on ``select_episodes`` = 20 validation scenes (seeds no evaluation uses), the best kept
-(``selection/<task>.json``). Training seeds of one configuration differ by up to 80 points on a
+(``selection/<task>.json``); every candidate trains to the end (``select_epoch`` = 0: choosing
+at 100 epochs measured unreliable, see the field). Training seeds of one configuration differ by up to 80 points on a
 task (full run, seed 1: light_bulb_in 3 / 82 / 9 %); measured on 100 scenes per task, best of 3
 by 20 rollouts 88.0 % [86.0, 89.7] against seed 0's 81.8 %, paired +6.2 points [+4.4, +7.9], at
 720 rollouts' cost (about 4 min). Every variant's seed s is fine-tuned from the selected
@@ -58,11 +59,14 @@ baseline's target) ~240/min. The quick run's evaluation stage with the object-fr
 Full run, as set here: main variants (baseline, lambda = 0, lambda = 10) 3 seeds x 34 x 12 =
 3,672 episodes, the 3 other formulations 34 x 12 = 1,224, the sweep (5, 50, 200) and 2 ablations
 x 20 x 12 = 1,200, data efficiency (10, 25, 50 demos; 100 is candidate seed 0) 4 x 20 x 12 =
-960, selection 5 candidates x 20 x 12 = 1,200 (during training). Fine-tuned policies that kept the
+960, selection 4 candidates x 20 x 12 = 960 (during training). Fine-tuned policies that kept the
 pretrained weights reuse the baseline's episodes. The two candidates added on 2026-12-17/18 (clear
 frames with recovery rows; "all") cost 87 CPU-minutes of behaviour cloning on 7 of the 12 tasks
-of the seed-2 data (stack_blocks 14 + 24 min): about 1 h more on 2 workers, not yet measured in
-a whole run.
+of the seed-2 data (stack_blocks 14 + 24 min); seed 1, left out on 2026-12-18, cost 28. Behaviour
+cloning of the 4 candidates, from the seed-2 runs' per-epoch records: seed 0 27.5, held frames
+32.4, clear frames with recovery rows about 43, "all" about 69 CPU-minutes over the 12 tasks
+(172 in all, against 83 for the seed-2 run's 3): about 45 min more on 2 workers than that run's
+training stage (111 min), not yet measured in a whole run.
 
 Measured on 2026-12-17, full run at seed 0 (2 cores, object-frame baseline):
 - Collection, 100 demos x 12 tasks with 2 counterfactuals per key action: 43.5 min, with a
@@ -170,14 +174,22 @@ class ReproduceConfig:
     # single training seed, or a multi-task policy): no selection, seed s of every variant is
     # fine-tuned from behaviour-cloning seed s.
     select_episodes: int = 20
-    # Candidates train this many epochs, are validated, and only the chosen one trains on to the
-    # end (the same weights as a training that never paused: eril.policy.run.finish_task_policy);
-    # 0: every candidate trains to the end. SELECT_EPOCH_NOTE says what it was measured to do.
-    select_epoch: int = 100
-    # How many behaviour-cloning seeds are candidates for the selection (seeds 0..N-1; at most
-    # train_seeds). 2 keeps the full run in its budget: one candidate of the largest task costs
-    # about 5 CPU minutes.
-    select_candidates: int = 2
+    # > 0: candidates train this many epochs, are validated, and only the chosen one trains on to
+    # the end (the same weights as a training that never paused: eril.policy.run.finish_task_policy),
+    # at about a third of the candidates' cost at 100. 0: every candidate trains to the end. Off,
+    # measured on the seed-2 demos (2026-12-18; 4 candidates, 12 tasks, the same 20 validation
+    # scenes): at constant learning rate a policy at 100-150 epochs is not yet the policy it
+    # becomes at 400 (seed 0: sweep_to_dustpan 0 % at 100 epochs, 100 % at 400; turn_tap 15 / 0 /
+    # 100 %; close_jar 20 / 55 / 55 %), so the early choice differed from the final one on 4 of
+    # the 7 tasks with every candidate (stack_cups chose seed 0 at 100 and 150 epochs, 85.3 % held
+    # out, against the final choice's 94.1 %).
+    select_epoch: int = 0
+    # How many behaviour-cloning seeds of the default settings are candidates (seeds 0..N-1; at
+    # most train_seeds). 1: with the candidate_settings below, seed 1 was never chosen (the seed-2
+    # run's 12 tasks re-selected from all five, 2026-12-18: its validation success was below the
+    # chosen one's on every task, so leaving it out changes no choice there) and costs about 28
+    # CPU minutes of behaviour cloning (stack_blocks 4 min).
+    select_candidates: int = 1
     # Further candidates: behaviour-cloning seed 0 of the policy with these settings (skipped for a
     # policy that lacks them). Held frames (eril.policy.object_frame) place a carried object by
     # where it sits in the hand; measured at seed 0 (34 paired scenes), they take

@@ -47,34 +47,32 @@ def test_variants_and_seeds_follow_the_layout():
     assert both["lambda_10_constrained"].seeds == (0, 1) and both["lambda_10"].seeds == (0, 1, 2)
     # the baseline is selected from select_candidates behaviour-cloning seeds and seed 0 with each
     # of candidate_settings (held frames), copied to every seed
-    assert candidate_seeds(config) == 2 and selects_baseline(config)
+    assert candidate_seeds(config) == 1 and selects_baseline(config)
     clear = {"clear_frames": True, "recovery": True}
     turned = {"clear_frames": True, "held_frames": True, "held_rotation": True, "anneal_from": 1e4, "recovery": True}
-    assert baseline_candidates(config) == [(0, {}), (1, {}), (0, {"held_frames": True}), (0, clear), (0, turned)]
+    assert baseline_candidates(config) == [(0, {}), (0, {"held_frames": True}), (0, clear), (0, turned)]
     assert needs_recovery(config)
-    held = candidate_bc_config(config, 2)
+    held = candidate_bc_config(config, 1)
     assert held.seed == config.seed and held.policy_settings == {"held_frames": True}
-    assert candidate_label(config, 2) == "seed 0, held_frames" and candidate_label(config, 1) == "seed 1"
-    assert not selects_baseline(ReproduceConfig(train_seeds=3, select_candidates=1, candidate_settings=[]))
-    assert baseline_candidates(ReproduceConfig(train_seeds=3, select_candidates=1)) == [
-        (0, {}),
-        (0, {"held_frames": True}),
-        (0, clear),
-        (0, turned),
-    ]
+    assert candidate_label(config, 1) == "seed 0, held_frames" and candidate_label(config, 0) == "seed 0"
+    assert not selects_baseline(ReproduceConfig(train_seeds=3, candidate_settings=[]))
+    two_seeds = ReproduceConfig(train_seeds=3, select_candidates=2)
+    assert baseline_candidates(two_seeds)[:3] == [(0, {}), (1, {}), (0, {"held_frames": True})]
+    assert candidate_label(two_seeds, 1) == "seed 1"
     assert candidate_seeds(ReproduceConfig(train_seeds=2, select_candidates=5)) == 2
     # settings that the policy lacks make no candidate (the state MLP has no frames)
-    assert baseline_candidates(ReproduceConfig(train_seeds=3, policy="state_mlp")) == [(0, {}), (1, {})]
-    assert not needs_recovery(ReproduceConfig(train_seeds=3, policy="state_mlp"))
+    state_mlp = ReproduceConfig(train_seeds=3, policy="state_mlp", select_candidates=2)
+    assert baseline_candidates(state_mlp) == [(0, {}), (1, {})]
+    assert not needs_recovery(state_mlp)
     # a behaviour-cloning setting in a candidate goes to BCConfig, and makes the collection store
     # recovery rows; without counterfactual executions there are none, and no such candidate
     both_kinds = ReproduceConfig(train_seeds=3, candidate_settings=[{"held_frames": True, "recovery": True}])
-    recovered = candidate_bc_config(both_kinds, 2)
+    recovered = candidate_bc_config(both_kinds, 1)
     assert recovered.recovery and recovered.policy_settings == {"held_frames": True}
     assert not candidate_bc_config(both_kinds, 0).recovery
     assert needs_recovery(both_kinds) and not needs_recovery(replace(config, candidate_settings=[]))
-    assert candidate_label(both_kinds, 2) == "seed 0, held_frames, recovery"
-    assert len(baseline_candidates(replace(both_kinds, counterfactuals=0))) == 2
+    assert candidate_label(both_kinds, 1) == "seed 0, held_frames, recovery"
+    assert len(baseline_candidates(replace(both_kinds, counterfactuals=0))) == 1
     assert vs["lambda_5"].seeds == (0,) and vs["lambda_10_unfiltered"].seeds == (0,)
     assert layout.formulation_variant(10.0, "fixed") == "lambda_10" and layout.lambda_variant(0.5) == "lambda_0.5"
     run = RunLayout("r")
@@ -105,7 +103,7 @@ def test_reproduce_end_to_end(tmp_path):
         data_efficiency=[4, 8],
         data_efficiency_episodes=2,
         select_episodes=2,
-        select_epoch=30,  # candidates pause there; the chosen one trains on to 60
+        select_epoch=30,  # (off by default) candidates pause there; the chosen one trains on to 60
         workers=1,
         predictor=PredictorConfig(max_epochs=60, patience=60),
         bc=BCConfig(max_epochs=60, patience=60),
@@ -156,21 +154,20 @@ def test_reproduce_end_to_end(tmp_path):
     assert len(evaluation_plan(config)) == sum(len(v.seeds) for v in variants(config).values()) + 2
     # the baseline: the best behaviour-cloning seed by validation rollouts, the same policy under every seed
     selection = json.loads(run.selection("push_buttons").read_text())
-    assert len(selection["validation_success"]) == 5 and selection["episodes"] == 2
+    assert len(selection["validation_success"]) == 4 and selection["episodes"] == 2
     assert selection["candidates"] == [
         "seed 0",
-        "seed 1",
         "seed 0, held_frames",
         "seed 0, clear_frames, recovery",
         "seed 0, clear_frames, held_frames, held_rotation, anneal_from=10000.0, recovery",
     ]
-    held = json.loads((run.policy("baseline_candidate", 2, "push_buttons") / "config.json").read_text())
+    held = json.loads((run.policy("baseline_candidate", 1, "push_buttons") / "config.json").read_text())
     assert held["policy"]["held_frames"] is True
-    # the fourth imitates the recovery rows that the collection stored beside the counterfactuals
-    clear = json.loads((run.policy("baseline_candidate", 3, "push_buttons") / "config.json").read_text())
+    # the third imitates the recovery rows that the collection stored beside the counterfactuals
+    clear = json.loads((run.policy("baseline_candidate", 2, "push_buttons") / "config.json").read_text())
     assert clear["policy"]["clear_frames"] is True and clear["bc_config"]["recovery"] is True
     assert len(load_recovery(run.dataset, ["push_buttons"])) > 0
-    turned = json.loads((run.policy("baseline_candidate", 4, "push_buttons") / "config.json").read_text())
+    turned = json.loads((run.policy("baseline_candidate", 3, "push_buttons") / "config.json").read_text())
     assert turned["policy"]["held_rotation"] is True and turned["policy"]["anneal_from"] == 1e4
     # every candidate paused at select_epoch; the chosen one trained on to the end is the baseline
     def meta(directory):
@@ -190,6 +187,7 @@ def test_reproduce_end_to_end(tmp_path):
     first = meta(run.policy("baseline_candidate", 0, "push_buttons"))["train"]["history"]["val_loss"]
     assert point["train"]["history"]["val_loss"][:30] == first
     assert "Baseline selection" in readme and summary["selection"] == {"push_buttons": selection["chosen_seed"]}
+    assert "validated after 30 epochs" in readme and "baseline trained to the end" in readme
     if "constrained" in config.formulations:
         # the constrained budget: chosen by validation success against the baseline's selection figure
         budget = json.loads(
