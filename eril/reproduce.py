@@ -177,12 +177,13 @@ class ReproduceConfig:
     # > 0: candidates train this many epochs, are validated, and only the chosen one trains on to
     # the end (the same weights as a training that never paused: eril.policy.run.finish_task_policy),
     # at about a third of the candidates' cost at 100. 0: every candidate trains to the end. Off,
-    # measured on the seed-2 demos (2026-12-18; 4 candidates, 12 tasks, the same 20 validation
-    # scenes): at constant learning rate a policy at 100-150 epochs is not yet the policy it
-    # becomes at 400 (seed 0: sweep_to_dustpan 0 % at 100 epochs, 100 % at 400; turn_tap 15 / 0 /
-    # 100 %; close_jar 20 / 55 / 55 %), so the early choice differed from the final one on 4 of
-    # the 7 tasks with every candidate (stack_cups chose seed 0 at 100 and 150 epochs, 85.3 % held
-    # out, against the final choice's 94.1 %).
+    # measured on the seed-2 demos (2026-12-18; the same 20 validation scenes; 4 candidates on 7
+    # tasks, seed 0 and held frames on the other 5): at a constant learning rate a policy at 100
+    # epochs is not yet the one it becomes at 400 (seed 0: sweep_to_dustpan 0 % at 100 epochs,
+    # 100 % at 400; turn_tap 15 / 100 %; close_jar 20 / 55 %). The choice at 100 differed from the
+    # final one on 7 of 12 tasks; the finished policies it chose, on the 102 held-out scenes:
+    # close_jar +5.9, light_bulb_in +1.9, stack_blocks +4.9, stack_cups -8.8, sweep_to_dustpan
+    # -13.7, reach_and_drag -18.6, turn_tap -1.0 points: -2.5 points on the 12-task mean.
     select_epoch: int = 0
     # How many behaviour-cloning seeds of the default settings are candidates (seeds 0..N-1; at
     # most train_seeds). 1: with the candidate_settings below, seed 1 was never chosen (the seed-2
