@@ -62,8 +62,7 @@ def reselect(ref: Path, out: Path, dataset: Path, tasks: list[str] | None, worke
 
     torch.set_num_threads(1)
     ref_config = json.loads((ref / "reproduce_config.json").read_text())
-    # The reused candidates were trained to the end: none is paused for the selection.
-    config = ReproduceConfig(out=str(out), seed=ref_config["seed"], select_epoch=0)
+    config = ReproduceConfig(out=str(out), seed=ref_config["seed"])
     run, ref_run = RunLayout(out), RunLayout(ref)
     out.mkdir(parents=True, exist_ok=True)
     if not run.dataset.exists():

@@ -23,8 +23,8 @@ settings (``select_candidates`` = 1 seed) and of each of ``candidate_settings`` 
 object-frame policy's held frames; its clear frames with recovery rows; both, with held frames
 that turn the held body and an annealed frame competition), 4 candidates per task, each rolled
 out on ``select_episodes`` = 20 validation scenes (seeds no evaluation uses), the best kept
-(``selection/<task>.json``); every candidate trains to the end (``select_epoch`` = 0: choosing
-at 100 epochs measured unreliable, see the field). Training seeds of one configuration differ by up to 80 points on a
+(``selection/<task>.json``); every candidate trains to the end (choosing at epoch 100 measured
+-2.5 points, README "Choosing early, and seed 1"). Training seeds of one configuration differ by up to 80 points on a
 task (full run, seed 1: light_bulb_in 3 / 82 / 9 %); measured on 100 scenes per task, best of 3
 by 20 rollouts 88.0 % [86.0, 89.7] against seed 0's 81.8 %, paired +6.2 points [+4.4, +7.9], at
 720 rollouts' cost (about 4 min). Every variant's seed s is fine-tuned from the selected
@@ -121,7 +121,7 @@ from eril.policy.checkpoint import install_checkpoint, load_policy
 from eril.policy.data import attach_clouds, policy_batch
 from eril.policy.factory import config_class, make_config
 from eril.policy.multitask import train_multitask_policies
-from eril.policy.run import finish_task_policy, train_task_policy
+from eril.policy.run import train_task_policy
 from eril.policy.train import BCConfig
 from eril.predictor.run import train_task_predictor
 from eril.predictor.train import PredictorConfig, task_rows
@@ -174,17 +174,6 @@ class ReproduceConfig:
     # single training seed, or a multi-task policy): no selection, seed s of every variant is
     # fine-tuned from behaviour-cloning seed s.
     select_episodes: int = 20
-    # > 0: candidates train this many epochs, are validated, and only the chosen one trains on to
-    # the end (the same weights as a training that never paused: eril.policy.run.finish_task_policy),
-    # at about a third of the candidates' cost at 100. 0: every candidate trains to the end. Off,
-    # measured on the seed-2 demos (2026-12-18; the same 20 validation scenes; 4 candidates on 7
-    # tasks, seed 0 and held frames on the other 5): at a constant learning rate a policy at 100
-    # epochs is not yet the one it becomes at 400 (seed 0: sweep_to_dustpan 0 % at 100 epochs,
-    # 100 % at 400; turn_tap 15 / 100 %; close_jar 20 / 55 %). The choice at 100 differed from the
-    # final one on 7 of 12 tasks; the finished policies it chose, on the 102 held-out scenes:
-    # close_jar +5.9, light_bulb_in +1.9, stack_blocks +4.9, stack_cups -8.8, sweep_to_dustpan
-    # -13.7, reach_and_drag -18.6, turn_tap -1.0 points: -2.5 points on the 12-task mean.
-    select_epoch: int = 0
     # How many behaviour-cloning seeds of the default settings are candidates (seeds 0..N-1; at
     # most train_seeds). 1: with the candidate_settings below, seed 1 was never chosen (the seed-2
     # run's 12 tasks re-selected from all five, 2026-12-18: its validation success was below the
@@ -243,8 +232,6 @@ class ReproduceConfig:
         for name in names:
             if getattr(self, name) < 1:
                 raise ErilError(f"reproduce: {name} must be at least 1, got {getattr(self, name)}")
-        if self.select_epoch < 0:
-            raise ErilError(f"reproduce: select_epoch must be 0 (no pause) or more, got {self.select_epoch}")
         if self.select_episodes < 0:
             raise ErilError(f"reproduce: select_episodes must be 0 (no selection) or more, got {self.select_episodes}")
         if self.budgets:
@@ -460,9 +447,7 @@ def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
     Validation scenes: :data:`eril.policy.selection.VALIDATION_SEED_OFFSET` (never an evaluation's
     or a demo's). Ties go to the earlier candidate. Deterministic (rollouts are), so a rerun after a
     kill chooses the same one; ``selection/<task>.json`` records it. Returns the chosen candidate
-    (:func:`baseline_candidates`). Candidates paused at ``select_epoch`` (:func:`pauses_candidates`):
-    the chosen one trains on to the end into the baseline, and the record adds the finished
-    baseline's own validation figure (``baseline_validation_success``).
+    (:func:`baseline_candidates`).
     """
     from eril.evaluate.rollout import checkpoint_digest
     from eril.policy.selection import validation_success
@@ -487,43 +472,9 @@ def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
         }
         write_bytes_atomic(json.dumps(record, indent=2).encode(), record_path)
     chosen = int(record["chosen_seed"])
-    candidate = run.policy(layout.CANDIDATE, chosen, task)
-    if pauses_candidates(config):  # the chosen candidate trains on to the end, the others stay paused
-        frame = load_key_actions(run.dataset, [task])
-        info = read_info(run.dataset)["tasks"][task]
-        bc = candidate_bc_config(config, chosen)
-        finish_task_policy(frame, info, task, candidate, run.policy(layout.BASELINE, 0, task), bc, run.dataset)
-        candidate = run.policy(layout.BASELINE, 0, task)
-        # The finished baseline's own validation figure (the constrained budget is held to it).
-        digest = checkpoint_digest(candidate)
-        if record.get("baseline_sha256") != digest:
-            policy, _ = load_policy(candidate)
-            success = validation_success(policy, task, config.select_episodes, seed=config.seed)
-            record = {**record, "baseline_validation_success": success, "baseline_sha256": digest}
-            write_bytes_atomic(json.dumps(record, indent=2).encode(), record_path)
     for s in range(config.train_seeds):
-        if run.policy(layout.BASELINE, s, task) != candidate:
-            install_checkpoint(candidate, run.policy(layout.BASELINE, s, task))
+        install_checkpoint(run.policy(layout.CANDIDATE, chosen, task), run.policy(layout.BASELINE, s, task))
     return chosen
-
-
-def pauses_candidates(config: ReproduceConfig) -> bool:
-    """Whether the baseline candidates train ``select_epoch`` epochs only until one is chosen."""
-    return selects_baseline(config) and config.select_epoch > 0
-
-
-def full_demo_point(config: ReproduceConfig, run: RunLayout) -> tuple[RunLayout, str]:
-    """Where the data-efficiency curve's point at ``config.demos`` lives: (layout, variant).
-
-    The curve's points are behaviour-cloning seed 0 of the default settings, trained to the end;
-    a selected baseline is the best of several candidates, so with selection the point is candidate
-    0 (or, when the candidates were paused for the selection, candidate 0 trained to the end into
-    ``data_efficiency/demos_<n>``)."""
-    if pauses_candidates(config):
-        return run.data_efficiency(config.demos), layout.BASELINE
-    if selects_baseline(config):
-        return run, layout.CANDIDATE
-    return run, layout.BASELINE
 
 
 def selects_budget(config: ReproduceConfig) -> bool:
@@ -541,9 +492,8 @@ def select_constrained_budget(
     baseline_success = None
     if selects_baseline(config) and run.selection(task).exists():
         record = json.loads(run.selection(task).read_text())
-        if record.get("episodes") == config.select_episodes:  # the finished baseline's, where paused
-            chosen = record["validation_success"][int(record["chosen_seed"])]
-            baseline_success = float(record.get("baseline_validation_success", chosen))
+        if record.get("episodes") == config.select_episodes:
+            baseline_success = float(record["validation_success"][int(record["chosen_seed"])])
     return select_budget(
         frame,
         task,
@@ -599,12 +549,12 @@ def _train_task(config: ReproduceConfig, task: str) -> str:
     selected = selects_baseline(config)
     trained_as = layout.CANDIDATE if selected else layout.BASELINE
     n_trained = len(baseline_candidates(config)) if selected else config.train_seeds
-    pause = config.select_epoch if pauses_candidates(config) else None
     for s in range(0 if multitask else n_trained):
         directory = run.policy(trained_as, s, task)
         bc = candidate_bc_config(config, s) if selected else config.bc_config(s)
-        train_task_policy(frame, info["tasks"][task], task, directory, bc, dataset=run.dataset, pause_after=pause)
-    chosen = select_baseline(config, run, task) if selected else None
+        train_task_policy(frame, info["tasks"][task], task, directory, bc, dataset=run.dataset)
+    if selected:
+        select_baseline(config, run, task)
     # 3. the internal-features predictor: inputs extended with baseline seed 0's hidden features
     internal = _train_internal_predictor(config, run, rows, task)
     # 4. fine-tuned variants
@@ -633,15 +583,6 @@ def _train_task(config: ReproduceConfig, task: str) -> str:
             subset = frame[frame["episode"] < n]
             directory = run.data_efficiency(n).policy(layout.BASELINE, 0, task)
             train_task_policy(subset, info["tasks"][task], task, directory, config.bc_config(0), dataset=run.dataset)
-        elif n == config.demos and pause is not None:  # candidate 0 to the end (the baseline if chosen)
-            where, name = full_demo_point(config, run)
-            directory = where.policy(name, 0, task)
-            if chosen == 0:
-                install_checkpoint(run.policy(layout.BASELINE, 0, task), directory)
-            else:
-                paused = run.policy(layout.CANDIDATE, 0, task)
-                bc = config.bc_config(0)
-                finish_task_policy(frame, info["tasks"][task], task, paused, directory, bc, run.dataset)
     return task
 
 
@@ -691,8 +632,7 @@ def evaluation_plan(config: ReproduceConfig) -> list[tuple[str, RunLayout, int, 
             plan.append((layout.BASELINE, run.data_efficiency(n), 0, config.data_efficiency_episodes))
         elif selects_baseline(config):
             # The curve's point at every demo is behaviour-cloning seed 0 too, not the best of several.
-            where, name = full_demo_point(config, run)
-            plan.append((name, where, 0, config.data_efficiency_episodes))
+            plan.append((layout.CANDIDATE, run, 0, config.data_efficiency_episodes))
     return plan
 
 

@@ -103,7 +103,6 @@ def test_reproduce_end_to_end(tmp_path):
         data_efficiency=[4, 8],
         data_efficiency_episodes=2,
         select_episodes=2,
-        select_epoch=30,  # (off by default) candidates pause there; the chosen one trains on to 60
         workers=1,
         predictor=PredictorConfig(max_epochs=60, patience=60),
         bc=BCConfig(max_epochs=60, patience=60),
@@ -169,31 +168,16 @@ def test_reproduce_end_to_end(tmp_path):
     assert len(load_recovery(run.dataset, ["push_buttons"])) > 0
     turned = json.loads((run.policy("baseline_candidate", 3, "push_buttons") / "config.json").read_text())
     assert turned["policy"]["held_rotation"] is True and turned["policy"]["anneal_from"] == 1e4
-    # every candidate paused at select_epoch; the chosen one trained on to the end is the baseline
-    def meta(directory):
-        return json.loads((directory / "config.json").read_text())
-
-    chosen = meta(run.policy("baseline_candidate", selection["chosen_seed"], "push_buttons"))
-    final = meta(run.policy("baseline", 0, "push_buttons"))
-    assert chosen["train"]["paused_after"] == 30 and "paused_after" not in final["train"]
-    assert final["train"]["history"]["val_loss"][:30] == chosen["train"]["history"]["val_loss"]
-    assert len(final["train"]["history"]["val_loss"]) == 60 and final["bc_config"] == chosen["bc_config"]
-    baseline = (run.policy("baseline", 0, "push_buttons") / "model.safetensors").read_bytes()
-    assert (run.policy("baseline", 1, "push_buttons") / "model.safetensors").read_bytes() == baseline
-    assert 0.0 <= selection["baseline_validation_success"] <= 1.0
-    # the data-efficiency curve's point at every demo: candidate 0 (seed 0, default settings) finished
-    point = meta(run.data_efficiency(8).policy("baseline", 0, "push_buttons"))
-    assert "paused_after" not in point["train"] and point["bc_config"]["policy_settings"] == {}
-    first = meta(run.policy("baseline_candidate", 0, "push_buttons"))["train"]["history"]["val_loss"]
-    assert point["train"]["history"]["val_loss"][:30] == first
+    chosen = run.policy("baseline_candidate", selection["chosen_seed"], "push_buttons") / "model.safetensors"
+    for s in (0, 1):
+        assert (run.policy("baseline", s, "push_buttons") / "model.safetensors").read_bytes() == chosen.read_bytes()
     assert "Baseline selection" in readme and summary["selection"] == {"push_buttons": selection["chosen_seed"]}
-    assert "validated after 30 epochs" in readme and "baseline trained to the end" in readme
     if "constrained" in config.formulations:
         # the constrained budget: chosen by validation success against the baseline's selection figure
         budget = json.loads(
             (run.budget_candidates("lambda_10_constrained", 0, "push_buttons") / "selection.json").read_text()
         )
-        assert budget["pretrained_validation_success"] == selection["baseline_validation_success"]
+        assert budget["pretrained_validation_success"] == selection["validation_success"][selection["chosen_seed"]]
         kept = budget["chosen_budget"]
         source = (
             run.policy("baseline", 0, "push_buttons")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -11,7 +10,7 @@ from tqdm import tqdm
 
 from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
-from eril.errors import ErilError, ResumeError, read_json_object
+from eril.errors import ErilError
 from eril.policy.checkpoint import save_policy
 from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows, with_recovery
 from eril.policy.factory import config_class
@@ -56,7 +55,6 @@ def train_task_policy(
     restarts: int = 1,
     dataset: str | Path | None = None,
     select_episodes: int = 0,
-    pause_after: int | None = None,
 ) -> dict:
     """Behaviour-clone ``task`` into ``directory`` unless it is there from the same demos and
     settings (another dataset or settings there: :class:`eril.errors.ResumeError`, or retrain with
@@ -72,16 +70,9 @@ def train_task_policy(
     here, so the default is 1; the option stays for policies where it does.
 
     ``select_episodes`` > 0 (with restarts > 1): choose instead by success on that many validation
-    scenes (:mod:`eril.policy.selection`), ties by the validation loss.
-
-    ``pause_after``: train that many epochs only and keep the training state
-    (:func:`training_states`); :func:`finish_task_policy` continues it to the end into another
-    directory. The checkpoint's key records the pause, so a paused checkpoint is never taken
-    for a finished one."""
+    scenes (:mod:`eril.policy.selection`), ties by the validation loss."""
     if restarts < 1:
         raise ErilError(f"restarts must be at least 1, got {restarts}")
-    if pause_after is not None and restarts > 1:
-        raise ErilError("a paused training continues one run: restarts and pause_after do not combine")
     if select_episodes < 0 or (select_episodes and restarts < 2):
         raise ErilError(f"select_episodes chooses among restarts: give --restarts 2 or more (got {restarts})")
     config = with_policy_defaults(config)
@@ -108,11 +99,6 @@ def train_task_policy(
         expected["restarts"] = restarts
     if select_episodes:
         expected["select_episodes"] = select_episodes
-    if pause_after is not None:
-        expected["paused_after"] = pause_after
-    elif not overwrite and _paused(directory):
-        reason = f"{directory} holds a behaviour cloning paused early (for a selection), not a finished one"
-        raise ResumeError(f"{reason}: move it away (or pass --overwrite) to train it to the end", reason)
     if not check_or_retrain(directory, expected, overwrite, added=added_policy_settings(policy_config)):
 
         def save_snapshot(epochs: int, policy, record: dict) -> None:
@@ -123,10 +109,9 @@ def train_task_policy(
             raise ErilError("snapshots and restarts do not combine: snapshots are of one training")
         snapshot = save_snapshot if config.snapshot_epochs else None
         # A killed training continues from its last saved epoch (one state file per restart).
-        states = training_states(directory, restarts)
+        states = [directory.with_name(f"{directory.name}.train_state_{r}.pt") for r in range(restarts)]
         runs = [train_policy(rows, policy_config, replace(config, seed=config.seed + RESTART_STRIDE * r), snapshot,
-                             state_path=states[r], state_key={"data_fingerprint": expected["data_fingerprint"]},
-                             pause_after=pause_after)
+                             state_path=states[r], state_key={"data_fingerprint": expected["data_fingerprint"]})
                 for r in range(restarts)]  # fmt: skip
         success = (
             [validation_success(p, task, select_episodes, config.seed) for p, _ in runs] if select_episodes else []
@@ -138,52 +123,10 @@ def train_task_policy(
         if success:
             record = {**record, "restart_validation_success": success, "chosen_restart": best}
         save_policy(policy, directory, {**expected, "train": record})
-        for state in [] if pause_after is not None else states:  # a paused training's is continued
+        for state in states:
             state.unlink(missing_ok=True)
         training_curves(directory / "curve.png", record["history"], f"{task}: behaviour cloning", record["best_epoch"])
     return json.loads((directory / "config.json").read_text())["train"]
-
-
-def _paused(directory: Path) -> bool:
-    """Whether ``directory`` holds a policy whose training was paused (``pause_after``)."""
-    path = Path(directory) / "config.json"
-    return path.exists() and "paused_after" in read_json_object(path, ResumeError, "the policy's config.json")
-
-
-def training_states(directory: Path, restarts: int = 1) -> list[Path]:
-    """Where the training states of the policy trained into ``directory`` are kept (one per restart)."""
-    directory = Path(directory)
-    return [directory.with_name(f"{directory.name}.train_state_{r}.pt") for r in range(restarts)]
-
-
-def finish_task_policy(
-    frame,
-    task_info: dict,
-    task: str,
-    paused: Path,
-    directory: Path,
-    config: BCConfig,
-    dataset: str | Path | None = None,
-) -> dict:
-    """Continue the training paused in ``paused`` (``train_task_policy(..., pause_after=N)``, same
-    ``config``) to its end, into ``directory``: the weights of a training that never paused.
-    Resumable like any training. ``paused`` keeps its state (about 2 MB), so that the
-    continuation can be made again from it."""
-    directory, paused = Path(directory), Path(paused)
-    state, = training_states(paused)
-    if not (directory / "config.json").exists():
-        if not state.exists():
-            raise ErilError(
-                f"{paused} has no paused training state to continue ({state.name}): move {paused} away and run "
-                "again, it is trained again"
-            )
-        target, = training_states(directory)
-        if not target.exists():  # (a continuation killed midway has its own, later state)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = target.with_name(target.name + ".tmp")
-            shutil.copyfile(state, tmp)
-            tmp.replace(target)
-    return train_task_policy(frame, task_info, task, directory, config, dataset=dataset)
 
 
 def train_policies(

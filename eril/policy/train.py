@@ -201,7 +201,6 @@ def train_policy(
     on_snapshot: Callable[[int, KeyframePolicy, dict], None] | None = None,
     state_path: str | Path | None = None,
     state_key: dict | None = None,
-    pause_after: int | None = None,
 ) -> tuple[KeyframePolicy, dict]:
     """Behaviour-clone one task's successful expert demos; returns the policy and its training record.
 
@@ -214,15 +213,7 @@ def train_policy(
     :data:`STATE_SAVE_EVERY_S` seconds; a killed training given the same path, rows, configs and
     ``state_key`` continues from the last saved epoch and ends with the weights an uninterrupted
     run would have (the wall-clock budget ``max_minutes`` counts the time of every run). The
-    caller deletes the file once the policy is saved.
-
-    ``pause_after`` (needs ``state_path``): stop after that many epochs, as a kill would, but with
-    the state saved at that epoch; the best policy so far is returned, its record says
-    ``"paused_after"``, and a later call with the same path and no pause continues to the end,
-    ending with the weights of a training that never paused (the baseline's selection chooses
-    among candidates paused early and finishes only the chosen one)."""
-    if pause_after is not None and (state_path is None or pause_after < 1):
-        raise ErilError(f"pause_after ({pause_after}) needs a state_path to continue from and at least 1 epoch")
+    caller deletes the file once the policy is saved."""
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     rows = expert_rows(rows)
@@ -267,9 +258,8 @@ def train_policy(
     last_save = time.perf_counter()
     start_time = time.perf_counter() - elapsed_before
     done = saved is not None and saved.get("finished", False)
-    last_epoch = config.max_epochs if pause_after is None else min(config.max_epochs, pause_after)
     bar = tqdm(
-        range(first_epoch, last_epoch if not done else first_epoch),
+        range(first_epoch, config.max_epochs if not done else first_epoch),
         desc=f"{policy_config.task}: epochs",
         leave=False,
         disable=None,
@@ -298,11 +288,7 @@ def train_policy(
             _snapshot(pending.pop(0), policy, stopper, history, on_snapshot)
         over_budget = config.max_minutes is not None and history["elapsed_s"][-1] > 60.0 * config.max_minutes
         finished = stop or over_budget or epoch + 1 == config.max_epochs
-        done = finished
-        paused = not finished and epoch + 1 == last_epoch
-        if state_path is not None and (
-            finished or paused or time.perf_counter() - last_save >= STATE_SAVE_EVERY_S
-        ):
+        if state_path is not None and (finished or time.perf_counter() - last_save >= STATE_SAVE_EVERY_S):
             _save_state(
                 state_path,
                 {
@@ -322,8 +308,7 @@ def train_policy(
         if finished:
             break
     stopper.restore()
-    paused = not done
-    for epochs in [] if paused else pending:  # past the end of training: the final policy
+    for epochs in pending:  # past the end of training: the final policy
         _snapshot(epochs, policy, stopper, history, on_snapshot)
     _, val_parts = evaluate_loss(policy, val)
     policy.cpu()
@@ -336,6 +321,4 @@ def train_policy(
         "train_episodes": train_ids.tolist(),
         "val_episodes": val_ids.tolist(),
     }
-    if paused:
-        record["paused_after"] = len(history["val_loss"])
     return policy, record

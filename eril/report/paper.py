@@ -495,15 +495,13 @@ def internal_table(ctx: ReportContext) -> str:
 
 def data_efficiency_section(ctx: ReportContext) -> str:
     """Success of the baseline (training seed 0) against demos per task, with intervals."""
-    from eril.reproduce import data_efficiency_points, full_demo_point
+    from eril.reproduce import data_efficiency_points, selects_baseline
 
     points = []
     for n in data_efficiency_points(ctx.config):
+        where = ctx.run if n == ctx.config.demos else ctx.run.data_efficiency(n)
         # At every demo a selected baseline is the best of several seeds: the curve takes seed 0.
-        if n == ctx.config.demos:
-            where, name = full_demo_point(ctx.config, ctx.run)
-        else:
-            where, name = ctx.run.data_efficiency(n), layout.BASELINE
+        name = layout.CANDIDATE if n == ctx.config.demos and selects_baseline(ctx.config) else layout.BASELINE
         evals = ctx.evals(name, where)[:1]  # seed 0
         if evals:
             points.append((n, variant_figures(evals, ctx.tasks)))
@@ -556,41 +554,29 @@ def selection_section(ctx: ReportContext) -> str:
     # A record names its candidates (a seed, and settings other than the default); older ones
     # had seeds only.
     labels = next(iter(records.values())).get("candidates") or [f"seed {s}" for s in range(seeds)]
-    # Candidates paused for the selection (ReproduceConfig.select_epoch): the chosen one was trained
-    # on to the end, and its own validation figure is the last column.
-    paused = all("baseline_validation_success" in r for r in records.values())
     rows = []
     for task, r in records.items():
         success = [100 * v for v in r["validation_success"]]
-        finished = [100 * r["baseline_validation_success"]] if paused else []
-        rows.append([paper_name(task), *success, labels[int(r["chosen_seed"])], *finished])
+        rows.append([paper_name(task), *success, labels[int(r["chosen_seed"])]])
     episodes = next(iter(records.values()))["episodes"]
     ctx.summary["selection"] = {t: r["chosen_seed"] for t, r in records.items()}
     md = _write(
         ctx,
         "selection",
         "Baseline selection: validation success [%] of each behaviour-cloning candidate",
-        ["Task", *labels, "baseline", *(["baseline trained to the end"] if paused else [])],
+        ["Task", *labels, "baseline"],
         rows,
         f"Each behaviour-cloning candidate rolled out on {episodes} validation scenes per task (scenes no "
         "evaluation uses); the best became the baseline that every variant is fine-tuned from.",
         "tab:selection",
         0,
     )
-    epoch = getattr(ctx.config, "select_epoch", 0)
-    pause = (
-        f" The candidates were validated after {epoch} epochs of behaviour cloning, and only the chosen "
-        "one trained on to the end (the weights of a training that never paused); the last column is "
-        "its own validation success."
-        if paused
-        else ""
-    )
     return md + (
         f"\nThe baseline is the best of {seeds} candidates ({', '.join(labels)}) by {episodes} validation "
         "rollouts per task "
         "(model selection, as a user would deploy it); its repeats in Table 2 are the same policy on "
         "other scenes, and the fine-tuned variants' seeds are fine-tuning seeds. The data-efficiency "
-        f"curve uses seed 0 at every point.{pause}\n"
+        "curve uses seed 0 at every point.\n"
     )
 
 

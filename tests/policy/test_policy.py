@@ -345,35 +345,6 @@ def test_a_killed_training_resumes_from_its_last_epoch_to_the_same_weights(rows,
     assert len(fresh["history"]["val_loss"]) == 4
 
 
-def test_a_paused_training_finishes_to_the_weights_of_one_that_never_paused(rows, task_info, tmp_path):
-    from eril.errors import ResumeError
-    from eril.policy.run import finish_task_policy, train_task_policy, training_states
-
-    config = BCConfig(max_epochs=4, patience=4, batch_size=16)
-    reference = train_task_policy(rows, task_info, TASK, tmp_path / "straight", config)
-    paused = train_task_policy(rows, task_info, TASK, tmp_path / "paused", config, pause_after=2)
-    assert paused["paused_after"] == 2 and len(paused["history"]["val_loss"]) == 2
-    assert paused["history"]["val_loss"] == reference["history"]["val_loss"][:2]
-    assert training_states(tmp_path / "paused")[0].exists()  # kept for the continuation
-    # a paused checkpoint is never taken for a finished one (its key records the pause)
-    with pytest.raises(ResumeError):
-        train_task_policy(rows, task_info, TASK, tmp_path / "paused", config)
-    finished = finish_task_policy(rows, task_info, TASK, tmp_path / "paused", tmp_path / "finished", config)
-    assert "paused_after" not in finished
-    assert finished["history"]["val_loss"] == reference["history"]["val_loss"]
-    straight, _ = load_policy(tmp_path / "straight")
-    resumed, _ = load_policy(tmp_path / "finished")
-    for name, value in straight.state_dict().items():
-        assert torch.equal(value, resumed.state_dict()[name]), name
-    assert not training_states(tmp_path / "finished")[0].exists()
-    # the paused candidate stays as it was, and a second continuation is the same policy
-    again = finish_task_policy(rows, task_info, TASK, tmp_path / "paused", tmp_path / "finished", config)
-    assert again == finished
-    training_states(tmp_path / "paused")[0].unlink()
-    with pytest.raises(ErilError, match="no paused training state"):
-        finish_task_policy(rows, task_info, TASK, tmp_path / "paused", tmp_path / "other", config)
-
-
 def test_a_corrupt_training_state_is_ignored_and_training_starts_again(rows, task_info, tmp_path, capsys):
     config = BCConfig(max_epochs=2, patience=2, batch_size=16)
     state = tmp_path / "train_state.pt"
