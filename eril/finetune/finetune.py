@@ -156,6 +156,7 @@ def finetune_policy(
     train_ids, val_ids = split_train_val(rows["episode"].to_numpy(), config.val_fraction, config.seed)
     train = policy_batch(rows[rows["episode"].isin(train_ids)], policy.config)
     val = policy_batch(rows[rows["episode"].isin(val_ids)], policy.config)
+    train, val = policy.prepare_batch(train), policy.prepare_batch(val)
     n = train["action"].shape[0]
     steps_per_epoch = math.ceil(n / config.batch_size)
     total_steps = steps_per_epoch * config.max_epochs

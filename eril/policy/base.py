@@ -157,6 +157,12 @@ class KeyframePolicy(nn.Module, ABC):
     def fit_normalization(self, batch: dict[str, torch.Tensor]) -> None:  # noqa: B027 (optional hook)
         """Set input/output statistics from the training split before training (optional)."""
 
+    def prepare_batch(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``batch`` with whatever the policy computes from observations alone added, so that a
+        training loop computes it once (optional; after :meth:`fit_normalization`; every added
+        tensor has one row per sample, so ``index_batch`` keeps it)."""
+        return batch
+
     def on_epoch_start(self, epoch: int) -> None:  # noqa: B027 (optional hook)
         """Called by behaviour cloning before every epoch, a resumed one included (optional)."""
 

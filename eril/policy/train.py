@@ -233,6 +233,7 @@ def train_policy(
     policy = make_policy(policy_config).to(device)
     policy.fit_normalization(train)
     policy.fit_demo_length(torch.cat([train["variation"], val["variation"]]), torch.cat([train["k"], val["k"]]))
+    train, val = policy.prepare_batch(train), policy.prepare_batch(val)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda epoch: lr_factor(config, epoch))
     generator = torch.Generator().manual_seed(config.seed)

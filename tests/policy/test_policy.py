@@ -1,3 +1,4 @@
+import copy
 import dataclasses
 
 import numpy as np
@@ -103,6 +104,47 @@ def test_outputs_are_valid_and_differentiable(trained, rows):
     action.sum().backward()
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.parameters())
     assert set(np.unique(out.hard_action()[:, 7:9])) <= {0.0, 1.0}
+
+
+def test_prepared_batches_and_the_split_context_layer_compute_the_same_policy(trained, rows):
+    """The cached frame inputs (prepare_batch) survive indexing and pruning, and the context's
+    share of a first layer equals that layer on the concatenated one-hot inputs."""
+    from torch.nn import functional as F
+
+    from eril.policy.data import index_batch
+    from eril.policy.object_frame.modeling_object_frame import FRAME_CACHE
+
+    policy, _ = trained
+    policy.eval()
+    batch = policy_batch(rows.iloc[:40], policy.config)
+    prepared = policy.prepare_batch(batch)
+    assert set(FRAME_CACHE) <= set(prepared) and all(prepared[n].shape[0] == 40 for n in FRAME_CACHE)
+    idx = torch.arange(40).flip(0)[:25]
+    with torch.no_grad():
+        plain, cached = policy(index_batch(batch, idx)), policy(index_batch(prepared, idx))
+        assert torch.allclose(plain.as_action(), cached.as_action(), atol=1e-6)
+        # Against the layers applied to the concatenated inputs, as an nn.Sequential would.
+        active = policy.frame_active.nonzero().squeeze(-1)
+        origins, rot = (t[:, active] for t in policy._frames(batch))
+        b, n_active = origins.shape[:2]
+        k = F.one_hot(batch["k"].long().clamp(0, policy.config.max_key_actions - 1), policy.config.max_key_actions)
+        words = policy._variation_features(batch["variation"].long())
+        context = torch.cat(
+            [
+                policy.frame_eye[active].expand(b, n_active, -1),
+                k[:, None].float().expand(b, n_active, -1),
+                words[:, None].expand(b, n_active, -1),
+            ],
+            dim=-1,
+        )
+        inputs = torch.cat([policy._scene(batch, origins, rot), context], dim=-1)
+        frames = policy.frame_predictions(batch)
+        assert torch.allclose(frames["features"], policy.trunk(inputs), atol=1e-5)
+        assert torch.allclose(frames["score"], policy.score_net(context)[..., 0], atol=1e-5)
+        # A pruned frame drops out of the cached batch as out of the computed one.
+        pruned = copy.deepcopy(policy)
+        pruned.frame_active[int(active[-1])] = False
+        assert torch.allclose(pruned(batch).as_action(), pruned(prepared).as_action(), atol=1e-6)
 
 
 def test_prediction_moves_with_the_scene(trained, rows):

@@ -60,6 +60,11 @@ TWO_PI = 2 * math.pi
 ROBOT_BASE_XY = (float(ROBOT_BASE_POS[0]), float(ROBOT_BASE_POS[1]))  # m, world frame
 
 
+# The parameter-free inputs of every frame that prepare_batch adds to a batch: origins (N, F, 3)
+# [m], rotations (N, F, 3, 3), the scene seen from each frame (N, F, scene_dim).
+FRAME_CACHE = ("frame_origins", "frame_rotations", "frame_scene")
+
+
 def parse_entities(names: list[str]) -> tuple[dict[str, list[int]], dict[str, list[int]], list[int]]:
     """Task-state names -> pose bodies (7 indices: xyz, wxyz), points (3: xyz), scalar indices."""
     index = {n: i for i, n in enumerate(names)}
@@ -224,8 +229,9 @@ class ObjectFramePolicy(KeyframePolicy):
         self.temperature = config.temperature
         self.register_buffer("frame_eye", torch.eye(n_frames))
         # Frames still computed: after a warm-up, frames that never place a training target
-        # well are dropped (stack_blocks offers 28, four distractors among them), which makes
-        # training and inference several times cheaper without changing what is chosen.
+        # within 20 cm (nor turn one within 5 deg) are dropped. The bound is loose on purpose (a
+        # late frame must survive), so it drops little: 0-2 of 7-49 frames in the 48 candidates
+        # of the seed-2 and seed-3 full runs; training time grows with the frames kept.
         self.register_buffer("frame_active", torch.ones(n_frames, dtype=torch.bool))
         self.register_buffer("frame_held", torch.tensor([f[5] for f in frames], dtype=torch.bool), persistent=False)
         # The body whose frame a held frame is (-1: the world, a point): while that body is the one
@@ -257,6 +263,16 @@ class ObjectFramePolicy(KeyframePolicy):
             std = values.std(dim=0)
             self.scalar_mean.copy_(values.mean(dim=0))
             self.scalar_std.copy_(torch.where(std < 1e-4, torch.ones_like(std), std))
+
+    @torch.no_grad()
+    def prepare_batch(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``batch`` with every frame's origin, rotation and scene view (:data:`FRAME_CACHE`):
+        they depend on the observation only (call after :meth:`fit_normalization`), so
+        behaviour cloning computes them once rather than every epoch (a fifth of its time on
+        stack_blocks' 49 frames). Rows keep their cache when indexed (``index_batch``)."""
+        origins, rotations = self._frames(batch)
+        scene = self._scene(batch, origins, rotations)
+        return {**batch, **dict(zip(FRAME_CACHE, (origins, rotations, scene), strict=True))}
 
     # ------------------------------------------------------------------ frames
     def _frames(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -383,10 +399,9 @@ class ObjectFramePolicy(KeyframePolicy):
         if epoch + 1 == self.config.prune_after_epochs:
             self.prune_frames(train)
 
-    def _features(
-        self, batch: dict[str, torch.Tensor], origins: torch.Tensor, rotations: torch.Tensor, active: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The scene as seen from every frame plus the context (B, F, in_dim), and the context alone."""
+    def _scene(self, batch: dict[str, torch.Tensor], origins: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+        """The scene as seen from every frame (B, F, scene_dim): parameter-free, so behaviour
+        cloning computes it once per dataset (:meth:`prepare_batch`)."""
         robot, task = batch["robot_state"], batch["task_state"]
         b, n_frames = rotations.shape[:2]
         rot_t = rotations.transpose(-1, -2)  # world -> frame
@@ -414,23 +429,27 @@ class ObjectFramePolicy(KeyframePolicy):
         if len(self.scalar_index):
             scalars = (task[:, self.scalar_index] - self.scalar_mean) / self.scalar_std
             parts.append(scalars[:, None].expand(b, n_frames, -1))
-        scene = torch.cat(parts, dim=-1)
-        context = self._context(batch, b, active)
-        return torch.cat([scene, context], dim=-1), context
+        return torch.cat(parts, dim=-1)
 
-    def _context(self, batch: dict[str, torch.Tensor], b: int, active: torch.Tensor) -> torch.Tensor:
-        """Which frame, which key action, which variation: (B, F_active, n_frames + max_k + words)."""
-        n_frames = len(active)
-        k = F.one_hot(batch["k"].long().clamp(0, self.config.max_key_actions - 1), self.config.max_key_actions)
-        dtype = self.frame_eye.dtype
-        return torch.cat(
-            [
-                self.frame_eye[active].expand(b, n_frames, -1),
-                k[:, None].to(dtype).expand(b, n_frames, -1),
-                self._variation_features(batch["variation"].long())[:, None].expand(b, n_frames, -1),
-            ],
-            dim=-1,
-        )
+    def _context_layer(self, layer: nn.Linear, batch: dict[str, torch.Tensor], active: torch.Tensor) -> torch.Tensor:
+        """``layer`` applied to the context (which frame, which key action, which variation: the
+        last n_frames + max_k + words inputs of ``layer``), bias included: (B, F_active, out).
+
+        The same as ``layer(cat(..., one_hot(frame), one_hot(k), words))`` without building the
+        (B, F, context) tensor: a frame's one-hot picks a column of the weight, shared by the
+        batch, and k and the words give one row per sample, shared by the frames. The context is
+        most of the base and score networks' inputs and a third of the trunk's, and the matrix
+        product over every (sample, frame) pair is what behaviour cloning spends its time on.
+        """
+        n_frames, max_k = len(self.frames), self.config.max_key_actions
+        weight = layer.weight[:, layer.in_features - (n_frames + max_k + self.config.variation_embedding) :]
+        per_frame = self.frame_eye[active] @ weight[:, :n_frames].T  # (F_active, out)
+        k = batch["k"].long().clamp(0, max_k - 1)
+        per_sample = (
+            weight[:, n_frames : n_frames + max_k].T[k]
+            + self._variation_features(batch["variation"].long()) @ weight[:, n_frames + max_k :].T
+        )  # (B, out)
+        return per_frame[None] + (per_sample + layer.bias)[:, None]
 
     def _variation_features(self, variation: torch.Tensor) -> torch.Tensor:
         ids = self.description_ids[variation]
@@ -480,17 +499,22 @@ class ObjectFramePolicy(KeyframePolicy):
     def frame_predictions(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Every active frame's prediction: position (B, F, 3) [m, world], rotation (B, F, 3, 3),
         gripper / collision logits and score (B, F), hidden features (B, F, H)."""
-        origins, rot = self._frames(batch)
         active = self.frame_active.nonzero().squeeze(-1)
-        origins, rot = origins[:, active], rot[:, active]
-        inputs, context = self._features(batch, origins, rot, active)
-        features = self.trunk(inputs)
+        if FRAME_CACHE[0] in batch:
+            origins, rot, scene = (batch[name][:, active] for name in FRAME_CACHE)
+        else:
+            origins, rot = self._frames(batch)
+            origins, rot = origins[:, active], rot[:, active]
+            scene = self._scene(batch, origins, rot)
+        first = self.trunk[0]
+        hidden = scene @ first.weight[:, : scene.shape[-1]].T + self._context_layer(first, batch, active)
+        features = self.trunk[1:](hidden)
         raw = self.head(features)
         # The scene's correction is bounded (offset and rotation, not the flag logits): off the
         # demonstrations' states an unbounded MLP extrapolates by tens of centimetres.
         bound = self.config.residual_bound
         residual = torch.cat([bound * torch.tanh(raw[..., 0:9] / bound), raw[..., 9:]], dim=-1)
-        base = self.base_net(context)
+        base = self.base_net[1:](self._context_layer(self.base_net[0], batch, active))
 
         def place(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             position = origins + torch.einsum("bfij,bfj->bfi", rot, out[..., 0:3] * self.config.offset_scale)
@@ -498,7 +522,7 @@ class ObjectFramePolicy(KeyframePolicy):
             return position, rotation
 
         out = base + residual
-        scores = self.score_net(context)
+        scores = self.score_net[1:](self._context_layer(self.score_net[0], batch, active))
         position, rotation = place(out)
         base_position, base_rotation = place(base)
         held = self.frame_held[active]
