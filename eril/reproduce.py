@@ -125,6 +125,7 @@ from eril.policy.run import train_task_policy
 from eril.policy.train import BCConfig
 from eril.predictor.run import train_task_predictor
 from eril.predictor.train import PredictorConfig, task_rows
+from eril.resume import file_digest, frame_fingerprint
 from eril.tasks.registry import TASK_NAMES, task_class
 
 # The quick run's tasks: 6 of the 12, 31 of their 79 RLBench keyframes (training and collection
@@ -608,7 +609,8 @@ def _train_internal_predictor(config: ReproduceConfig, run: RunLayout, rows, tas
     """Train the predictor that also sees the policy's features; False if the policy has none."""
     import torch
 
-    policy, _ = load_policy(run.policy(layout.BASELINE, 0, task))
+    baseline = run.policy(layout.BASELINE, 0, task)
+    policy, _ = load_policy(baseline)
     with torch.no_grad():
         batch = policy_batch(attach_clouds(rows, run.dataset, policy.config), policy.config)
         features = getattr(policy(batch), "features", None)
@@ -616,7 +618,13 @@ def _train_internal_predictor(config: ReproduceConfig, run: RunLayout, rows, tas
         return False
     pconf = replace(config.predictor, filtered=True, seed=config.seed)
     with_features = rows.assign(**{"policy.features": list(features.numpy())})
-    train_task_predictor(with_features, [task], run.predictor("internal", task), pconf, f"{task} (policy features)")
+    # The rows are identified by the dataset's rows and the policy's weights, not by the features'
+    # values: an equivalent rewrite of the policy's forward pass changes their last bits, and a
+    # resumed run must not refuse (or retrain) the predictor and its fine-tunings for that.
+    data_key = f"{frame_fingerprint(rows)}+policy:{file_digest(baseline / 'model.safetensors')}"
+    train_task_predictor(
+        with_features, [task], run.predictor("internal", task), pconf, f"{task} (policy features)", data_key=data_key
+    )
     return True
 
 

@@ -1,6 +1,7 @@
 """The whole pipeline on one task, tiny: every stage runs, evaluations are paired, the report has
 the paper's tables with intervals, and a resume redoes nothing."""
 
+import dataclasses
 import json
 from dataclasses import replace
 
@@ -11,6 +12,7 @@ from eril.data.dataset import load_recovery
 from eril.errors import ErilError, ResumeError
 from eril.finetune.finetune import FinetuneConfig
 from eril.layout import RunLayout
+from eril.policy.object_frame.modeling_object_frame import ObjectFramePolicy
 from eril.policy.train import BCConfig
 from eril.predictor.train import PredictorConfig
 from eril.report.paper import write_report
@@ -88,7 +90,7 @@ def test_variants_and_seeds_follow_the_layout():
         ReproduceConfig(train_seeds=0)
 
 
-def test_reproduce_end_to_end(tmp_path):
+def test_reproduce_end_to_end(tmp_path, monkeypatch):
     config = ReproduceConfig(
         out=str(tmp_path / "run"),
         tasks=["push_buttons"],
@@ -200,6 +202,21 @@ def test_reproduce_end_to_end(tmp_path):
     timings = json.loads((run.root / "timings.json").read_text())
     assert timings["invocations"] == 2 and {"collect_s", "train_s", "evaluate_s"} <= set(timings["totals"])
     assert "All 2 invocation(s)" in (report / "README.md").read_text()
+
+    # a new eril whose policy computes the same features to other last bits keeps the predictor
+    # trained on them (and the fine-tunings from it)
+    internal = run.predictor("internal", "push_buttons") / "config.json"
+    internal_mtime = internal.stat().st_mtime
+    forward = ObjectFramePolicy.forward
+
+    def forward_other_bits(self, batch):
+        out = forward(self, batch)
+        return dataclasses.replace(out, features=out.features * (1 + 1e-6))
+
+    monkeypatch.setattr(ObjectFramePolicy, "forward", forward_other_bits)
+    reproduce(config, log=lambda *_: None)
+    assert internal.stat().st_mtime == internal_mtime and stamp.stat().st_mtime == mtime
+    monkeypatch.undo()
 
     # a checkpoint made by other settings (an older eril's resume key) is refused with what to do
     tuned = run.policy("lambda_10", 0, "push_buttons") / "config.json"

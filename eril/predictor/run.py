@@ -45,22 +45,32 @@ def validate_predictor_config(config: PredictorConfig) -> None:
         )
 
 
-def predictor_key(rows, tasks: list[str], config: PredictorConfig) -> dict:
-    """The resume key of a predictor: its settings, its tasks and the identity of its training rows."""
-    return {"train": measures.resume_settings(asdict(config)), "tasks": list(tasks), "data": frame_fingerprint(rows)}
+def predictor_key(rows, tasks: list[str], config: PredictorConfig, data: str | None = None) -> dict:
+    """The resume key of a predictor: its settings, its tasks and the identity of its training rows
+    (``data``, if given, stands for that identity)."""
+    data = data if data is not None else frame_fingerprint(rows)
+    return {"train": measures.resume_settings(asdict(config)), "tasks": list(tasks), "data": data}
 
 
 def train_task_predictor(
-    rows, tasks: list[str], directory: Path, config: PredictorConfig, title: str, overwrite: bool = False
+    rows,
+    tasks: list[str],
+    directory: Path,
+    config: PredictorConfig,
+    title: str,
+    overwrite: bool = False,
+    data_key: str | None = None,
 ) -> dict:
     """Train one predictor (``tasks`` = one task, or several for a shared one) into ``directory``,
     unless it is there already from these rows and settings; returns its per-task test metrics.
 
     A complete checkpoint there from other rows (another dataset, a re-filtered one) or other
-    settings is refused (:class:`eril.errors.ResumeError`) unless ``overwrite``.
+    settings is refused (:class:`eril.errors.ResumeError`) unless ``overwrite``. ``data_key``:
+    what identifies the rows instead of their fingerprint, for rows with computed columns (a
+    policy's features) whose last bits depend on the code version that computed them.
     """
     validate_predictor_config(config)
-    key = predictor_key(rows, tasks, config)
+    key = predictor_key(rows, tasks, config, data_key)
     if not check_or_retrain(directory, key, overwrite=overwrite):
         result = train_predictor(rows, config, tasks, shared=len(tasks) > 1)
         extra = {k: v for k, v in key.items() if k != "tasks"}
