@@ -90,6 +90,12 @@ Measured on 2026-12-17, full run at seed 0 (2 cores, object-frame baseline):
   ``--set`` overrides any of these settings for one run (``--set 'lambdas=[0.0, 10.0]' --set
   'data_efficiency=[100]'`` drops the sweep and the data-efficiency curve).
 
+Measured on 2026-12-18, full run at seed 3 with the 4 candidates and the faster object-frame
+training (about 1.2-1.65x per step): collection 34.5 min (beside another job), training about
+2 h of work (108 min recorded, about 31 min of a killed invocation's behaviour cloning not
+counted), evaluation 32.6 min (7,056 episodes, 216 per minute, a 93 % baseline fails few
+episodes): about 3 h. Still over the 2-hour budget.
+
 Quick run: 6 of the 12 tasks (``QUICK_TASKS``), 20 demos each with 1 counterfactual per key
 action, 1 training seed, 4 episodes per task per main variant, 2 for the ablations, the
 data-efficiency points 10 and 20 demos at 2 episodes, the constrained budget chosen from 0.5
