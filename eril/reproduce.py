@@ -91,7 +91,7 @@ Measured on 2026-12-17, full run at seed 0 (2 cores, object-frame baseline):
   'data_efficiency=[100]'`` drops the sweep and the data-efficiency curve).
 
 Measured on 2026-12-18, full run at seed 3 with the 4 candidates and the faster object-frame
-training (about 1.2-1.65x per step): collection 34.5 min (beside another job), training about
+training (1.1-1.65x per step): collection 34.5 min (beside another job), training about
 2 h of work (108 min recorded, about 31 min of a killed invocation's behaviour cloning not
 counted), evaluation 32.6 min (7,056 episodes, 216 per minute, a 93 % baseline fails few
 episodes): about 3 h. Still over the 2-hour budget.
