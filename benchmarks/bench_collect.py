@@ -76,5 +76,6 @@ def main() -> None:
     per_episode = two["wall_s"] / two["episodes"]
     print(f"projected {len(tasks)} tasks x 100 demos with 2 workers: {per_episode * 100 * len(tasks) / 60:.1f} min")
 
+
 if __name__ == "__main__":
     main()

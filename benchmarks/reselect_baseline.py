@@ -91,7 +91,9 @@ def reselect(ref: Path, out: Path, dataset: Path, tasks: list[str] | None, worke
             train_task_policy(frame, info["tasks"][task], task, directory, bc, dataset=dataset)
         chosen = select_baseline(config, run, task)
         record = json.loads(run.selection(task).read_text())
-        if any(record["validation_success"][c] != old["validation_success"][r] for c, r in reused.items()):
+        # None: not validated, since an earlier candidate solved every scene (select_baseline)
+        checked = {c: r for c, r in reused.items() if record["validation_success"][c] is not None}
+        if any(record["validation_success"][c] != old["validation_success"][r] for c, r in checked.items()):
             raise SystemExit(f"{task}: the reused candidates did not reproduce their validation figures")
         print(f"{task}: validation {record['validation_success']} -> {record['candidates'][chosen]}", flush=True)
     for s in range(ref_config["train_seeds"]):

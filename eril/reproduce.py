@@ -23,8 +23,11 @@ settings (``select_candidates`` = 1 seed) and of each of ``candidate_settings`` 
 object-frame policy's held frames; its clear frames with recovery rows; both, with held frames
 that turn the held body and an annealed frame competition), 4 candidates per task, each rolled
 out on ``select_episodes`` = 20 validation scenes (seeds no evaluation uses), the best kept
-(``selection/<task>.json``); every candidate trains to the end (choosing at epoch 100 measured
--2.5 points, README "Choosing early, and seed 1"). Training seeds of one configuration differ by up to 80 points on a
+(``selection/<task>.json``). They are trained and validated in order until one solves every
+validation scene (:func:`select_baseline`: the same choice, at 0.81x the behaviour cloning of
+the seed-3 run); each trains to the end (choosing at epoch 100 measured -2.5 points, README
+"Choosing early, and seed 1"; a cosine schedule over 200 epochs, -25.8 points, README "Faster
+schedules, measured"). Training seeds of one configuration differ by up to 80 points on a
 task (full run, seed 1: light_bulb_in 3 / 82 / 9 %); measured on 100 scenes per task, best of 3
 by 20 rollouts 88.0 % [86.0, 89.7] against seed 0's 81.8 %, paired +6.2 points [+4.4, +7.9], at
 720 rollouts' cost (about 4 min). Every variant's seed s is fine-tuned from the selected
@@ -110,6 +113,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
@@ -448,37 +452,69 @@ def candidate_label(config: ReproduceConfig, candidate: int) -> str:
     return ", ".join([f"seed {seed}", *(k if v is True else f"{k}={v}" for k, v in settings.items())])
 
 
-def select_baseline(config: ReproduceConfig, run: RunLayout, task: str) -> int:
-    """Copy the candidate seed that solves most validation scenes to ``baseline`` under every seed.
+def validate_in_order(n: int, validate: Callable[[int], float]) -> list[float]:
+    """Validation success of candidates 0, 1, ... up to the first that solves every scene (1.0)."""
+    success: list[float] = []
+    for s in range(n):
+        success.append(validate(s))
+        if success[-1] >= 1.0:
+            break
+    return success
 
-    Validation scenes: :data:`eril.policy.selection.VALIDATION_SEED_OFFSET` (never an evaluation's
-    or a demo's). Ties go to the earlier candidate. Deterministic (rollouts are), so a rerun after a
-    kill chooses the same one; ``selection/<task>.json`` records it. Returns the chosen candidate
-    (:func:`baseline_candidates`).
+
+def best_candidate(success: list[float]) -> int:
+    """The candidate with the highest validation success; ties go to the earlier one."""
+    return max(range(len(success)), key=lambda s: (success[s], -s))
+
+
+def select_baseline(
+    config: ReproduceConfig, run: RunLayout, task: str, train_candidate: Callable[[int], None] | None = None
+) -> int:
+    """Copy the candidate that solves most validation scenes to ``baseline`` under every seed.
+
+    Candidates (:func:`baseline_candidates`) are validated in order, each trained first by
+    ``train_candidate(i)`` where given, and the search stops at the first that solves every
+    validation scene: ties go to the earlier candidate, so no later one could be chosen, and the
+    choice is the one that validating all of them would make (the seed-3 run's 12 tasks: 4 stop
+    after seed 0 and reach_and_drag after held frames, 31 of 162 CPU minutes of behaviour
+    cloning left out). Validation scenes: :data:`eril.policy.selection.VALIDATION_SEED_OFFSET`
+    (never an evaluation's or a demo's). Deterministic (rollouts are), so a rerun after a kill
+    chooses the same one; ``selection/<task>.json`` records it (None for the candidates never
+    trained) and is reused per candidate whose weights it names. Returns the chosen candidate.
     """
     from eril.evaluate.rollout import checkpoint_digest
     from eril.policy.selection import validation_success
 
-    seeds = range(len(baseline_candidates(config)))
-    digests = [checkpoint_digest(run.policy(layout.CANDIDATE, s, task)) for s in seeds]
+    n = len(baseline_candidates(config))
     record_path = run.selection(task)
-    record = json.loads(record_path.read_text()) if record_path.exists() else None
-    if not (record and record.get("candidate_sha256") == digests and record.get("episodes") == config.select_episodes):
-        success = []
-        for s in seeds:
-            policy, _ = load_policy(run.policy(layout.CANDIDATE, s, task))
-            success.append(validation_success(policy, task, config.select_episodes, seed=config.seed))
-        chosen = max(seeds, key=lambda s: (success[s], -s))
-        record = {
-            "task": task,
-            "episodes": config.select_episodes,
-            "validation_success": success,
-            "chosen_seed": chosen,  # the chosen candidate's index (a seed when every candidate is one)
-            "candidates": [candidate_label(config, c) for c in seeds],
-            "candidate_sha256": digests,
-        }
+    old = json.loads(record_path.read_text()) if record_path.exists() else {}
+    same_scenes = old.get("episodes") == config.select_episodes
+    known = old.get("candidate_sha256") or []
+    digests: list[str] = []
+
+    def validate(s: int) -> float:
+        if train_candidate is not None:
+            train_candidate(s)
+        digests.append(checkpoint_digest(run.policy(layout.CANDIDATE, s, task)))
+        if same_scenes and s < len(known) and known[s] == digests[s] and old["validation_success"][s] is not None:
+            return float(old["validation_success"][s])
+        policy, _ = load_policy(run.policy(layout.CANDIDATE, s, task))
+        return validation_success(policy, task, config.select_episodes, seed=config.seed)
+
+    success = validate_in_order(n, validate)
+    chosen = best_candidate(success)
+    untrained = [None] * (n - len(success))
+    record = {
+        "task": task,
+        "episodes": config.select_episodes,
+        "validation_success": success + untrained,
+        "chosen_seed": chosen,  # the chosen candidate's index (a seed when every candidate is one)
+        "candidates": [candidate_label(config, c) for c in range(n)],
+        "candidate_sha256": digests + untrained,
+        "rule": "candidates in order, stopping at the first that solves every validation scene",
+    }
+    if record != old:
         write_bytes_atomic(json.dumps(record, indent=2).encode(), record_path)
-    chosen = int(record["chosen_seed"])
     for s in range(config.train_seeds):
         install_checkpoint(run.policy(layout.CANDIDATE, chosen, task), run.policy(layout.BASELINE, s, task))
     return chosen
@@ -555,13 +591,16 @@ def _train_task(config: ReproduceConfig, task: str) -> str:
     multitask = config_class(config.bc_config(0).policy).multitask
     selected = selects_baseline(config)
     trained_as = layout.CANDIDATE if selected else layout.BASELINE
-    n_trained = len(baseline_candidates(config)) if selected else config.train_seeds
-    for s in range(0 if multitask else n_trained):
-        directory = run.policy(trained_as, s, task)
+
+    def train_seed(s: int) -> None:
         bc = candidate_bc_config(config, s) if selected else config.bc_config(s)
-        train_task_policy(frame, info["tasks"][task], task, directory, bc, dataset=run.dataset)
+        train_task_policy(frame, info["tasks"][task], task, run.policy(trained_as, s, task), bc, dataset=run.dataset)
+
     if selected:
-        select_baseline(config, run, task)
+        select_baseline(config, run, task, train_seed)  # trains the candidates it validates
+    elif not multitask:
+        for s in range(config.train_seeds):
+            train_seed(s)
     # 3. the internal-features predictor: inputs extended with baseline seed 0's hidden features
     internal = _train_internal_predictor(config, run, rows, task)
     # 4. fine-tuned variants

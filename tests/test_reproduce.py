@@ -5,6 +5,7 @@ import dataclasses
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from eril import layout
@@ -20,6 +21,7 @@ from eril.report.tables import latex_table, markdown_table
 from eril.reproduce import (
     ReproduceConfig,
     baseline_candidates,
+    best_candidate,
     candidate_bc_config,
     candidate_label,
     candidate_seeds,
@@ -28,6 +30,7 @@ from eril.reproduce import (
     needs_recovery,
     reproduce,
     selects_baseline,
+    validate_in_order,
     variants,
 )
 
@@ -88,6 +91,27 @@ def test_variants_and_seeds_follow_the_layout():
         ReproduceConfig(candidate_settings=["held_frames"])
     with pytest.raises(ErilError, match="train_seeds must be at least 1"):
         ReproduceConfig(train_seeds=0)
+
+
+def test_validating_in_order_until_a_candidate_solves_every_scene_makes_the_exhaustive_choice():
+    asked = []
+
+    def validate(s):
+        asked.append(s)
+        return [0.5, 1.0, 1.0, 0.2][s]
+
+    assert validate_in_order(4, validate) == [0.5, 1.0] and asked == [0, 1]
+    assert validate_in_order(3, [0.9, 0.95, 0.9].__getitem__) == [0.9, 0.95, 0.9]  # none at 1.0: all
+    # the choice from the validated prefix is the one that validating every candidate makes
+    rng = np.random.default_rng(0)
+    stopped_early = 0
+    for _ in range(2000):
+        n = int(rng.integers(1, 6))
+        success = list(rng.choice([0.0, 0.35, 0.9, 0.95, 1.0], size=n))
+        prefix = validate_in_order(n, success.__getitem__)
+        stopped_early += len(prefix) < n
+        assert best_candidate(prefix) == best_candidate(success)
+    assert stopped_early > 500
 
 
 def test_reproduce_end_to_end(tmp_path, monkeypatch):
@@ -162,14 +186,23 @@ def test_reproduce_end_to_end(tmp_path, monkeypatch):
         "seed 0, clear_frames, recovery",
         "seed 0, clear_frames, held_frames, held_rotation, anneal_from=10000.0, recovery",
     ]
-    held = json.loads((run.policy("baseline_candidate", 1, "push_buttons") / "config.json").read_text())
-    assert held["policy"]["held_frames"] is True
-    # the third imitates the recovery rows that the collection stored beside the counterfactuals
-    clear = json.loads((run.policy("baseline_candidate", 2, "push_buttons") / "config.json").read_text())
-    assert clear["policy"]["clear_frames"] is True and clear["bc_config"]["recovery"] is True
+    # validated in order up to the first that solves every scene; the others are never trained
+    success = selection["validation_success"]
+    trained = next((i + 1 for i, v in enumerate(success) if v == 1.0), 4)
+    assert all(v is not None for v in success[:trained]) and success[trained:] == [None] * (4 - trained)
+    for c in range(4):
+        assert (run.policy("baseline_candidate", c, "push_buttons") / "model.safetensors").exists() == (c < trained)
+    if trained > 1:
+        held = json.loads((run.policy("baseline_candidate", 1, "push_buttons") / "config.json").read_text())
+        assert held["policy"]["held_frames"] is True
+    if trained > 2:
+        # the third imitates the recovery rows that the collection stored beside the counterfactuals
+        clear = json.loads((run.policy("baseline_candidate", 2, "push_buttons") / "config.json").read_text())
+        assert clear["policy"]["clear_frames"] is True and clear["bc_config"]["recovery"] is True
     assert len(load_recovery(run.dataset, ["push_buttons"])) > 0
-    turned = json.loads((run.policy("baseline_candidate", 3, "push_buttons") / "config.json").read_text())
-    assert turned["policy"]["held_rotation"] is True and turned["policy"]["anneal_from"] == 1e4
+    if trained > 3:
+        turned = json.loads((run.policy("baseline_candidate", 3, "push_buttons") / "config.json").read_text())
+        assert turned["policy"]["held_rotation"] is True and turned["policy"]["anneal_from"] == 1e4
     chosen = run.policy("baseline_candidate", selection["chosen_seed"], "push_buttons") / "model.safetensors"
     for s in (0, 1):
         assert (run.policy("baseline", s, "push_buttons") / "model.safetensors").read_bytes() == chosen.read_bytes()

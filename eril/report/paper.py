@@ -556,7 +556,8 @@ def selection_section(ctx: ReportContext) -> str:
     labels = next(iter(records.values())).get("candidates") or [f"seed {s}" for s in range(seeds)]
     rows = []
     for task, r in records.items():
-        success = [100 * v for v in r["validation_success"]]
+        # None: not trained, since an earlier candidate solved every validation scene
+        success = ["-" if v is None else 100 * v for v in r["validation_success"]]
         rows.append([paper_name(task), *success, labels[int(r["chosen_seed"])]])
     episodes = next(iter(records.values()))["episodes"]
     ctx.summary["selection"] = {t: r["chosen_seed"] for t, r in records.items()}
@@ -573,7 +574,8 @@ def selection_section(ctx: ReportContext) -> str:
     )
     return md + (
         f"\nThe baseline is the best of {seeds} candidates ({', '.join(labels)}) by {episodes} validation "
-        "rollouts per task "
+        "rollouts per task, validated in order until one solves every scene (a dash: not trained, since "
+        "no later candidate could have been chosen) "
         "(model selection, as a user would deploy it); its repeats in Table 2 are the same policy on "
         "other scenes, and the fine-tuned variants' seeds are fine-tuning seeds. The data-efficiency "
         "curve uses seed 0 at every point.\n"
