@@ -8,6 +8,11 @@ key action (:mod:`eril.data.inject`: detours, collisions, overshoots), with grou
 filter runs on both: printed per task are precision and recall of the injected rows, the share
 of the clean dataset removed, and the same for the paper's filter over all key actions of a
 task (the previous behaviour) for comparison.
+
+With ``--predictors``, the filter's purpose is measured too: on the injected dataset, a
+predictor trained on the filtered rows and one trained on all of them (same split, same seed)
+are compared on the held-out episodes' clean expert rows (the injected rows left out by the
+ground truth, whatever the filter flagged) and on their counterfactual rows (MAE [J]).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from sklearn.cluster import HDBSCAN
 
 from eril.data.collect import CollectConfig, collect
 from eril.data.dataset import load_key_actions
-from eril.data.filtering import FilterConfig, flag_atypical
+from eril.data.filtering import FilterConfig, filter_dataset, flag_atypical
 from eril.data.inject import inject_dataset
 from eril.tasks.registry import TASK_NAMES
 
@@ -64,6 +69,40 @@ def scores(frame: pd.DataFrame, flags: pd.Series, truth: set) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
+def _predictor_job(job: tuple[Path, str]) -> tuple[str, dict]:
+    """MAE of the filtered and the unfiltered predictor of one task on clean held-out rows."""
+    import torch
+
+    from eril.predictor.train import PredictorConfig, predict, split_episodes, task_rows, tensors, train_predictor
+
+    root, task = job
+    torch.set_num_threads(1)
+    truth = {(x["task"], x["episode"], x["k"]) for x in json.loads((root / "meta" / "injected.json").read_text())}
+    rows = task_rows(load_key_actions(root, [task]), task)
+    out = {}
+    for name, filtered in (("filtered", True), ("unfiltered", False)):
+        config = PredictorConfig(filtered=filtered)
+        model = train_predictor(rows, config, [task]).model
+        test = rows[rows["episode"].isin(split_episodes(rows["episode"].to_numpy(), config, task).test)]
+        injected = np.array([(task, e, k) in truth for e, k in zip(test["episode"], test["k"], strict=True)])
+        counterfactual = test["counterfactual"].to_numpy(dtype=bool)
+        for part, mask in (("clean", ~counterfactual & ~injected), ("counterfactual", counterfactual)):
+            data = tensors(test[mask])
+            out[f"{name}_{part}_J"] = float((predict(model, data) - data[3]).abs().mean()) if mask.any() else np.nan
+    return task, out
+
+
+def compare_predictors(root: Path, tasks: list[str], workers: int) -> pd.DataFrame:
+    """Per task: filtered and unfiltered predictors' MAE on clean held-out rows (see the docstring)."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(workers) as pool:
+        results = dict(pool.imap_unordered(_predictor_job, [(root, t) for t in tasks]))
+    table = pd.DataFrame([{"task": t, **results[t]} for t in sorted(results)])
+    table["filtered_at_least_as_good"] = table["filtered_clean_J"] <= table["unfiltered_clean_J"]
+    return table
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--clean", required=True, help="clean dataset (collected if missing)")
@@ -72,6 +111,7 @@ def main() -> None:
     parser.add_argument("--fraction", type=float, default=0.08)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-deviation", type=float, default=FilterConfig.max_deviation)
+    parser.add_argument("--predictors", action="store_true", help="also compare filtered and unfiltered predictors")
     args = parser.parse_args()
     clean = Path(args.clean)
     if not (clean / "meta" / "info.json").exists():
@@ -123,6 +163,15 @@ def main() -> None:
     missed = sorted((key, kind) for key, kind in truth.items() if key not in flagged)
     if missed:
         print("missed:", missed)
+    if args.predictors:
+        filter_dataset(injected, config, plots=False)  # the flags that filtered training drops
+        t0 = time.perf_counter()
+        table = compare_predictors(injected, sorted(frame["task"].unique()), args.workers)
+        print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+        print(
+            f"filtered predictor at least as good on clean held-out rows: {int(table.filtered_at_least_as_good.sum())} "
+            f"of {len(table)} tasks ({time.perf_counter() - t0:.0f} s)"
+        )
 
 
 if __name__ == "__main__":

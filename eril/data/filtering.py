@@ -30,7 +30,14 @@ action, whose excess motion is unknown) and removes 1.7 % of the clean key actio
 the 12 x 50 d50 dataset; the previous whole-task filter: 13 %). Most of what it flags in clean
 data is itself atypical (IK wrist flips that quadruple a short move, planned paths at 17x the
 usual work), so precision against the injected ground truth alone is 0.39-0.43; over the flags
-the injection added, 0.92-0.93.
+the injection added, 0.92-0.93. On the seed-3 full run's 12 x 100 demos (96 injections): recall
+0.82, clean removal 0.80 %, precision 0.56 against the injected rows and 0.99 over the added
+flags. 7 of the 17 misses are injections that changed the key action's work by less than 10 %
+against the same episode's clean execution (detours and overshoots of the long first move from
+home, 6 of them *lowering* its work): atypical paths, but not atypical work. Of the injections
+that changed the work by 10 % or more, 0.89 are found. The 64 flags in the clean data have a
+median arm motion 2.4x their waypoint's (work 1.4x, duration 1.9x). The key action's duration
+as a fourth coordinate: recall 0.87, clean removal 0.96 %, precision 0.51 (not adopted).
 
 Nothing is deleted: a boolean ``atypical`` column is added to every data shard (False for key
 actions of failed episodes, which no learner trains on, and for counterfactual rows), the
