@@ -97,7 +97,13 @@ Measured on 2026-12-18, full run at seed 3 with the 4 candidates and the faster 
 training (1.1-1.65x per step): collection 34.5 min (beside another job), training about
 2 h of work (108 min recorded, about 31 min of a killed invocation's behaviour cloning not
 counted), evaluation 32.6 min (7,056 episodes, 216 per minute, a 93 % baseline fails few
-episodes): about 3 h. Still over the 2-hour budget.
+episodes): about 3 h. Still over the 2-hour budget. Its CPU time: behaviour cloning of the
+candidates 162 CPU-minutes (131 with selection in order), the data-efficiency points 21,
+predictors, fine-tunings and validation rollouts about 50; collection about 2 x 24 and
+evaluation 2 x 33. About 320 CPU-minutes, i.e. at least 2.6 h on 2 cores: the 2-hour budget
+needs about 75 CPU-minutes less, more than the sweep, the ablations and the data-efficiency
+curve cost together (about 60 with their evaluations), so it means a cheaper baseline. The two cheaper schedules
+measured for that (README "Faster schedules, measured") lost 5-26 points.
 
 Quick run: 6 of the 12 tasks (``QUICK_TASKS``), 20 demos each with 1 counterfactual per key
 action, 1 training seed, 4 episodes per task per main variant, 2 for the ablations, the
