@@ -232,15 +232,19 @@ def probe_task(
 
 def probe_table(results: dict[str, dict]) -> str:
     """Markdown: one row per task."""
+    # ratio: the 2 cm / 10 deg MAE over the reference rows' (the expert action executed from the
+    # same restored states as the perturbed ones, like for like); the demo rows' MAE beside it.
     header = (
-        "| task | MAE expert [J] | MAE 2 cm / 10 deg [J] | ratio | ranking acc. | pairs | r(gradient) | r(random) "
-        "| gradient lowers work | states |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "| task | MAE expert [J] | MAE reference [J] | MAE 2 cm / 10 deg [J] | ratio to reference | ranking acc. "
+        "| pairs | r(gradient) | r(random) | gradient lowers work | states |\n"
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
     lines = []
     for task, m in results.items():
         ratio = m["mae_2cm_10deg_J"] / m["mae_reference_J"] if m.get("mae_reference_J") else float("nan")
         lines.append(
-            f"| {task} | {m['mae_expert_J']:.2f} | {m['mae_2cm_10deg_J']:.2f} | {ratio:.2f} | "
+            f"| {task} | {m['mae_expert_J']:.2f} | {m.get('mae_reference_J', float('nan')):.2f} | "
+            f"{m['mae_2cm_10deg_J']:.2f} | {ratio:.2f} | "
             f"{100 * m['ranking_accuracy']:.1f} % | {m['ranked_pairs']} | {m.get('r_gradient', float('nan')):.2f} | "
             f"{m.get('r_random', float('nan')):.2f} | {100 * m.get('gradient_lowers_work', float('nan')):.0f} % | "
             f"{m.get('states', 0)} |"

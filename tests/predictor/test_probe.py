@@ -59,7 +59,11 @@ def test_probe_metrics_on_a_real_counterfactual_dataset(counterfactual_dataset):
     metrics = dataset_metrics(result.model, rows[np.isfinite(rows["action_work"])], ProbeConfig().tie_J)
     assert metrics["ranked_pairs"] > 0 and 0.0 <= metrics["ranking_accuracy"] <= 1.0
     assert {"mae_expert_J", "mae_reference_J", "mae_2cm_10deg_J"} <= set(metrics)
-    assert "| turn_tap |" in probe_table({"turn_tap": metrics})
+    row = next(line for line in probe_table({"turn_tap": metrics}).splitlines() if line.startswith("| turn_tap |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    # the ratio's denominator is printed beside it: the reference rows' MAE
+    assert cells[2] == f"{metrics['mae_reference_J']:.2f}"
+    assert cells[4] == f"{metrics['mae_2cm_10deg_J'] / metrics['mae_reference_J']:.2f}"
     expert_only = frame[~frame["counterfactual"]]
     with pytest.raises(Exception, match="no counterfactual rows"):
         dataset_metrics(result.model, expert_only, 0.5)
