@@ -73,7 +73,7 @@ def _predictor_job(job: tuple[Path, str]) -> tuple[str, dict]:
     """MAE of the filtered and the unfiltered predictor of one task on clean held-out rows."""
     import torch
 
-    from eril.predictor.train import PredictorConfig, predict, split_episodes, task_rows, tensors, train_predictor
+    from eril.predictor.train import PredictorConfig, mae, split_episodes, task_rows, tensors, train_predictor
 
     root, task = job
     torch.set_num_threads(1)
@@ -87,8 +87,7 @@ def _predictor_job(job: tuple[Path, str]) -> tuple[str, dict]:
         injected = np.array([(task, e, k) in truth for e, k in zip(test["episode"], test["k"], strict=True)])
         counterfactual = test["counterfactual"].to_numpy(dtype=bool)
         for part, mask in (("clean", ~counterfactual & ~injected), ("counterfactual", counterfactual)):
-            data = tensors(test[mask])
-            out[f"{name}_{part}_J"] = float((predict(model, data) - data[3]).abs().mean()) if mask.any() else np.nan
+            out[f"{name}_{part}_J"] = mae(model, tensors(test[mask]))  # NaN for an empty part
     return task, out
 
 
