@@ -210,6 +210,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         patience=args.patience,
         batch_size=args.batch_size,
         lr=args.lr,
+        lr_schedule=args.lr_schedule,
         max_minutes=args.max_minutes,
         device=args.device,
         threads=args.threads,
@@ -548,6 +549,12 @@ def build_parser() -> argparse.ArgumentParser:
     tpol.add_argument("--patience", type=int, default=100, help="epochs without a better validation loss")
     tpol.add_argument("--batch-size", type=int, default=64)
     tpol.add_argument("--lr", type=float, default=1e-3)
+    tpol.add_argument(
+        "--lr-schedule",
+        default="constant",
+        choices=["constant", "cosine", "budget_cosine"],
+        help="constant; cosine: decay over --max-epochs; budget_cosine: decay over the --max-minutes budget",
+    )
     tpol.add_argument(
         "--max-minutes", type=float, default=None, help="stop each task's training after this many minutes"
     )

@@ -41,7 +41,7 @@ from eril.data.counterfactuals import SnapshotRecorder, counterfactual_rows
 from eril.data.keyframes import keypoint_discovery, tick_frames
 from eril.data.schema import DatasetError
 from eril.parallel import ParallelConfig, die_with_parent, run_units
-from eril.sim.point_cloud import CLOUD_CAMERAS, encode_cloud, fuse_point_cloud
+from eril.sim.point_cloud import CLOUD_CAMERAS, CLOUD_LAYOUT, encode_cloud, fuse_point_cloud
 from eril.tasks.demo import DemoRecord, DemoRunner
 from eril.tasks.registry import task_class
 
@@ -108,6 +108,8 @@ class CollectConfig:
             del out["counterfactuals"]
         if not self.point_cloud:  # a collection without clouds is what collections were before the option
             del out["point_cloud"]
+        else:
+            out["cloud_layout"] = CLOUD_LAYOUT  # which points the clouds keep (eril.sim.point_cloud)
         if not self.recovery:  # likewise
             del out["recovery"]
         if not self.measure_params:  # the default constants: what collections were before the option

@@ -80,8 +80,17 @@ def attach_clouds(rows: pd.DataFrame, dataset, config: PolicyConfig) -> pd.DataF
     if not config.point_cloud_points or CLOUD_COLUMN in rows.columns:
         return rows
     from eril.data.dataset import load_clouds
+    from eril.data.schema import read_info
+    from eril.sim.point_cloud import CLOUD_LAYOUT
 
     info_path = f"{dataset}/clouds"
+    layout = read_info(dataset).get("collection", {}).get("cloud_layout", 1)
+    if layout != CLOUD_LAYOUT:
+        raise ErilError(
+            f"{dataset} holds clouds of layout {layout}, and rollouts fuse layout {CLOUD_LAYOUT} "
+            f"(eril.sim.point_cloud.CLOUD_LAYOUT): a policy trained on them would roll out on other inputs; "
+            f"collect again with `eril collect --point-cloud {config.point_cloud_points}`"
+        )
     try:
         clouds = load_clouds(dataset, sorted(rows["task"].unique()))
     except ErilError as exc:

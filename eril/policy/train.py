@@ -33,7 +33,9 @@ class BCConfig:
     policy: str = DEFAULT_POLICY  # a registered policy (eril.policy.factory.policy_names())
     policy_settings: dict = field(default_factory=dict)  # overrides of the policy config's sizes
     lr: float = 1e-3
-    # "cosine": lr decays to min_lr_fraction * lr at max_epochs; "constant": lr throughout.
+    # "cosine": lr decays to min_lr_fraction * lr at max_epochs; "constant": lr throughout;
+    # "budget_cosine": the same decay over the max_minutes budget, by elapsed training time (for a
+    # budgeted training that ends long before max_epochs, as the visual policy's does).
     lr_schedule: str = "constant"
     min_lr_fraction: float = 0.01
     weight_decay: float = 1e-4
@@ -71,8 +73,10 @@ class BCConfig:
             raise ErilError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if self.lr <= 0 or not np.isfinite(self.lr):
             raise ErilError(f"lr must be a positive number, got {self.lr}")
-        if self.lr_schedule not in ("cosine", "constant"):
-            raise ErilError(f"lr_schedule must be 'cosine' or 'constant', got {self.lr_schedule!r}")
+        if self.lr_schedule not in ("cosine", "constant", "budget_cosine"):
+            raise ErilError(
+                f"lr_schedule must be 'cosine', 'constant' or 'budget_cosine', got {self.lr_schedule!r}"
+            )
         if not 0.0 <= self.min_lr_fraction <= 1.0:
             raise ErilError(f"min_lr_fraction must be in [0, 1], got {self.min_lr_fraction}")
         if self.batch_size < 1 or self.patience < 1:
@@ -110,11 +114,15 @@ def added_policy_settings(policy_config: PolicyConfig) -> dict[str, dict]:
     return {"policy": json.loads(json.dumps(type(policy_config)().to_dict()))}
 
 
-def lr_factor(config: BCConfig, epoch: int) -> float:
-    """The learning rate of ``epoch`` as a fraction of ``config.lr``."""
+def lr_factor(config: BCConfig, epoch: int, elapsed_s: float = 0.0) -> float:
+    """The learning rate of ``epoch``, which starts ``elapsed_s`` seconds into the training, as a
+    fraction of ``config.lr``."""
     if config.lr_schedule == "constant":
         return 1.0
-    progress = min(epoch / max(config.max_epochs - 1, 1), 1.0)
+    if config.lr_schedule == "budget_cosine":
+        progress = min(elapsed_s / (60.0 * config.max_minutes), 1.0)
+    else:
+        progress = min(epoch / max(config.max_epochs - 1, 1), 1.0)
     low = config.min_lr_fraction
     return low + (1.0 - low) * 0.5 * (1.0 + np.cos(np.pi * progress))
 
@@ -214,6 +222,8 @@ def train_policy(
     ``state_key`` continues from the last saved epoch and ends with the weights an uninterrupted
     run would have (the wall-clock budget ``max_minutes`` counts the time of every run). The
     caller deletes the file once the policy is saved."""
+    if config.lr_schedule == "budget_cosine" and config.max_minutes is None:
+        raise ErilError("lr_schedule 'budget_cosine' decays over the time budget: set max_minutes (--max-minutes)")
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     rows = expert_rows(rows)
@@ -235,7 +245,9 @@ def train_policy(
     policy.fit_demo_length(torch.cat([train["variation"], val["variation"]]), torch.cat([train["k"], val["k"]]))
     train, val = policy.prepare_batch(train), policy.prepare_batch(val)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda epoch: lr_factor(config, epoch))
+    # By epoch; a budget_cosine rate is set at each epoch's start instead, from the elapsed time.
+    by_epoch = config if config.lr_schedule != "budget_cosine" else replace(config, lr_schedule="constant")
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda epoch: lr_factor(by_epoch, epoch))
     generator = torch.Generator().manual_seed(config.seed)
     n = train["action"].shape[0]
     history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "elapsed_s": []}
@@ -266,6 +278,10 @@ def train_policy(
         disable=None,
     )
     for epoch in bar:
+        if config.lr_schedule == "budget_cosine":
+            elapsed = history["elapsed_s"][-1] if history["elapsed_s"] else 0.0
+            for group in optimizer.param_groups:
+                group["lr"] = config.lr * lr_factor(config, epoch, elapsed)
         policy.on_epoch_start(epoch)
         policy.train()
         order = torch.randperm(n, generator=generator).to(device)

@@ -1,5 +1,6 @@
 import copy
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -240,6 +241,39 @@ def test_learning_rate_schedules():
     assert lr_factor(cosine, 10) == pytest.approx(0.01)
     with pytest.raises(ErilError, match="lr_schedule"):
         BCConfig(lr_schedule="step")
+    # Over the time budget: by elapsed seconds, whatever the epoch.
+    budget = BCConfig(max_minutes=10.0, lr_schedule="budget_cosine", min_lr_fraction=0.01)
+    assert lr_factor(budget, 7, elapsed_s=0.0) == pytest.approx(1.0)
+    assert lr_factor(budget, 0, elapsed_s=300.0) == pytest.approx(0.505)
+    assert lr_factor(budget, 3, elapsed_s=900.0) == pytest.approx(0.01)
+
+
+def test_budget_schedule_lowers_the_rate_as_the_budget_is_spent(rows, task_info, monkeypatch):
+    """A budget_cosine training sets each epoch's rate from the time spent before it, and refuses
+    to run without a budget."""
+    from eril.errors import ErilError
+    from eril.policy import train as train_module
+
+    clock = iter(range(0, 10_000, 30))  # every perf_counter call: 30 s later
+    monkeypatch.setattr(train_module.time, "perf_counter", lambda: float(next(clock)))
+    rates = []
+    original = train_module.lr_factor
+
+    def spy(config, epoch, elapsed_s=0.0):
+        value = original(config, epoch, elapsed_s)
+        if config.lr_schedule == "budget_cosine":
+            rates.append((epoch, elapsed_s, value))
+        return value
+
+    monkeypatch.setattr(train_module, "lr_factor", spy)
+    config = BCConfig(max_epochs=4, patience=10, max_minutes=100.0, lr_schedule="budget_cosine")
+    policy_config = policy_config_for(TASK, task_info, config)
+    train_module.train_policy(rows, policy_config, config)
+    assert [r[0] for r in rates] == [0, 1, 2, 3]
+    assert rates[0][1] == 0.0 and all(a[1] < b[1] for a, b in itertools.pairwise(rates))
+    assert all(a[2] > b[2] for a, b in itertools.pairwise(rates))
+    with pytest.raises(ErilError, match="max_minutes"):
+        train_module.train_policy(rows, policy_config, BCConfig(max_epochs=1, lr_schedule="budget_cosine"))
 
 
 def test_position_and_rotation_come_from_their_own_frames(trained, rows):

@@ -212,3 +212,24 @@ def test_one_multitask_model_is_saved_as_a_checkpoint_per_task(cloud_dataset, tm
     before = (tmp_path / "push_buttons" / "model.safetensors").stat().st_mtime_ns
     train_multitask_policies(frame, info, tasks, tmp_path, config, dataset=cloud_dataset)  # resumes: nothing to do
     assert (tmp_path / "push_buttons" / "model.safetensors").stat().st_mtime_ns == before
+
+
+def test_clouds_of_an_older_layout_are_refused(cloud_dataset, tmp_path):
+    """A dataset whose clouds kept other points than rollouts fuse (collected before the table
+    plane was capped) would train a policy on other inputs than it sees: refused."""
+    import json
+    import shutil
+
+    from eril.errors import ErilError
+
+    old = tmp_path / "old"
+    shutil.copytree(cloud_dataset, old)
+    info_path = old / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    assert info["collection"]["cloud_layout"] == 2
+    del info["collection"]["cloud_layout"]
+    info_path.write_text(json.dumps(info))
+    frame = load_key_actions(old)
+    config = policy_config_for(TASK, read_info(old)["tasks"][TASK], BCConfig(policy="rvt"))
+    with pytest.raises(ErilError, match="clouds of layout 1.*collect again"):
+        attach_clouds(frame, old, config)

@@ -56,3 +56,28 @@ def test_depth_to_world_hand_computed():
 def test_unknown_camera_is_a_clear_error(sim):
     with CameraRig(sim.model) as rig, pytest.raises(ValueError, match="unknown camera"):
         rig.render(sim.data, "ceiling")
+
+
+def test_fused_cloud_spends_its_points_on_what_stands_on_the_table(sim):
+    """What stands on the table keeps one point per 5 mm voxel when those fit in the cloud less
+    TABLE_SHARE (evenly over 5 mm voxels, the box kept about one in ten); the table plane gets
+    the rest."""
+    from eril.sim.point_cloud import CLOUD_CAMERAS, TABLE_PLANE_M, TABLE_SHARE, VOXEL_M, fuse_point_cloud
+
+    with CameraRig(sim.model) as rig:
+        frames = [rig.render(sim.data, c) for c in CLOUD_CAMERAS]
+    n = 4096
+    cloud = fuse_point_cloud(frames, n)
+    assert cloud.shape == (n, 6)
+    on_plane = cloud[:, 2] < scene.TABLE_TOP_Z + TABLE_PLANE_M
+    # Every 5 mm voxel above the plane that the cameras see is in the cloud.
+    seen = np.concatenate([f.point_cloud().reshape(-1, 3) for f in frames])
+    seen = seen[np.isfinite(seen).all(axis=1) & (seen >= scene.WORKSPACE_MIN).all(axis=1)]
+    seen = seen[(seen <= scene.WORKSPACE_MAX).all(axis=1) & (seen[:, 2] >= scene.TABLE_TOP_Z + TABLE_PLANE_M)]
+    voxels = {tuple(v) for v in np.floor((seen - scene.WORKSPACE_MIN) / VOXEL_M).astype(int)}
+    assert len(voxels) < n - round(TABLE_SHARE * n)  # the case the test is about: they fit
+    # One point per voxel (compared by count: float32 rounding moves points across voxel faces).
+    assert len(np.unique(cloud[~on_plane, :3], axis=0)) == (~on_plane).sum() == len(voxels)
+    assert on_plane.sum() == n - len(voxels)
+    box = (np.abs(cloud[:, :3] - (BOX_TOP - [0, 0, 0.05])) <= [0.051, 0.051, 0.051]).all(axis=1)
+    assert box.sum() >= 200  # the box's visible faces at 5 mm (the even cloud kept ~40)
