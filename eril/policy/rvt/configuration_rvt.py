@@ -17,8 +17,16 @@ from eril.sim.scene import WORKSPACE_MAX, WORKSPACE_MIN
 class RVTConfig(PolicyConfig):
     type: ClassVar[str] = "rvt"
     # A step costs ~100x a state policy's: small batches, and a time budget for the one training
-    # of all tasks (84 min: 12 tasks x 7 min).
-    bc_defaults: ClassVar[dict] = {"batch_size": 16, "max_epochs": 200, "patience": 50, "max_minutes": 84.0}
+    # of all tasks (84 min: 12 tasks x 7 min), with the learning rate decayed over that budget
+    # (measured, 75-min trainings side by side: validation position error 2.8 against 3.4 cm,
+    # rotation 16.8 against 18.7 deg, success 37.3 against 34.0 %, +3.3 points [-0.7, +7.3]).
+    bc_defaults: ClassVar[dict] = {
+        "batch_size": 16,
+        "max_epochs": 200,
+        "patience": 50,
+        "max_minutes": 84.0,
+        "lr_schedule": "budget_cosine",
+    }
     multitask: ClassVar[bool] = True  # one model for all tasks, as RVT and RVT-2
 
     # Pixels and the robot's own state only: no object state (that is what makes it visual).

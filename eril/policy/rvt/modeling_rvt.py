@@ -1,6 +1,7 @@
 """``RVTPolicy``: a compact RVT-style visual keyframe policy that trains on a CPU.
 
-What it sees: the fused cloud of RLBench's four cameras (:mod:`eril.sim.point_cloud`), the
+What it sees: the fused cloud of RLBench's four cameras (:mod:`eril.sim.point_cloud`; at most a
+quarter of its points on the table plane, so the objects get one point per 5 mm voxel), the
 TCP position and the key-action index (RVT's proprioception), and the instruction of the
 variation as a hashed bag of words (no pretrained language model can be downloaded here; words
 shared between instructions share embeddings). No object state.
