@@ -246,9 +246,6 @@ def train_policy(
     policy.fit_demo_length(torch.cat([train["variation"], val["variation"]]), torch.cat([train["k"], val["k"]]))
     train, val = policy.prepare_batch(train), policy.prepare_batch(val)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    # By epoch; a budget_cosine rate is set at each epoch's start instead, from the elapsed time.
-    by_epoch = config if config.lr_schedule != "budget_cosine" else replace(config, lr_schedule="constant")
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda epoch: lr_factor(by_epoch, epoch))
     generator = torch.Generator().manual_seed(config.seed)
     n = train["action"].shape[0]
     history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "elapsed_s": []}
@@ -261,7 +258,6 @@ def train_policy(
     if saved is not None:
         policy.load_state_dict(saved["policy"])
         optimizer.load_state_dict(saved["optimizer"])
-        scheduler.load_state_dict(saved["scheduler"])
         generator.set_state(saved["generator"])
         torch.set_rng_state(saved["torch_rng"])
         stopper.best, stopper.best_epoch, stopper.best_state = saved["stopper"]
@@ -279,10 +275,11 @@ def train_policy(
         disable=None,
     )
     for epoch in bar:
-        if config.lr_schedule == "budget_cosine":
-            elapsed = history["elapsed_s"][-1] if history["elapsed_s"] else 0.0
-            for group in optimizer.param_groups:
-                group["lr"] = config.lr * lr_factor(config, epoch, elapsed)
+        # Each epoch's rate, set at its start from the epoch and the time spent before it (the
+        # history holds both, so a resumed training sets the same rates).
+        elapsed = history["elapsed_s"][-1] if history["elapsed_s"] else 0.0
+        for group in optimizer.param_groups:
+            group["lr"] = config.lr * lr_factor(config, epoch, elapsed)
         policy.on_epoch_start(epoch)
         policy.train()
         order = torch.randperm(n, generator=generator).to(device)
@@ -295,7 +292,6 @@ def train_policy(
             optimizer.step()
             total += loss.item() * batch["action"].shape[0]
         policy.on_epoch_end(epoch, train)
-        scheduler.step()
         val_loss, _ = evaluate_loss(policy, val)
         history["train_loss"].append(total / n)
         history["val_loss"].append(val_loss)
@@ -313,7 +309,6 @@ def train_policy(
                     "key": key,
                     "policy": policy.state_dict(),
                     "optimizer": optimizer.state_dict(),
-                    "scheduler": scheduler.state_dict(),
                     "generator": generator.get_state(),
                     "torch_rng": torch.get_rng_state(),
                     "stopper": (stopper.best, stopper.best_epoch, stopper.best_state),

@@ -248,32 +248,35 @@ def test_learning_rate_schedules():
     assert lr_factor(budget, 3, elapsed_s=900.0) == pytest.approx(0.01)
 
 
-def test_budget_schedule_lowers_the_rate_as_the_budget_is_spent(rows, task_info, monkeypatch):
-    """A budget_cosine training sets each epoch's rate from the time spent before it, and refuses
-    to run without a budget."""
-    from eril.errors import ErilError
+@pytest.mark.parametrize("schedule", ["cosine", "budget_cosine"])
+def test_each_epoch_steps_at_its_scheduled_rate(rows, task_info, monkeypatch, schedule):
+    """The optimiser steps every epoch at config.lr * lr_factor(epoch, time spent before it):
+    by epoch for cosine, by the time budget for budget_cosine (which refuses to run without one)."""
     from eril.policy import train as train_module
 
-    clock = iter(range(0, 10_000, 30))  # every perf_counter call: 30 s later
+    clock = iter(range(0, 100_000, 30))  # every perf_counter call: 30 s later
     monkeypatch.setattr(train_module.time, "perf_counter", lambda: float(next(clock)))
-    rates = []
-    original = train_module.lr_factor
+    used = []
 
-    def spy(config, epoch, elapsed_s=0.0):
-        value = original(config, epoch, elapsed_s)
-        if config.lr_schedule == "budget_cosine":
-            rates.append((epoch, elapsed_s, value))
-        return value
+    class RecordingAdamW(torch.optim.AdamW):
+        def step(self, closure=None):
+            used.append(self.param_groups[0]["lr"])
+            return super().step(closure)
 
-    monkeypatch.setattr(train_module, "lr_factor", spy)
-    config = BCConfig(max_epochs=4, patience=10, max_minutes=100.0, lr_schedule="budget_cosine")
+    monkeypatch.setattr(train_module.torch.optim, "AdamW", RecordingAdamW)
+    config = BCConfig(max_epochs=4, patience=10, max_minutes=30.0, lr_schedule=schedule, batch_size=10_000)
     policy_config = policy_config_for(TASK, task_info, config)
-    train_module.train_policy(rows, policy_config, config)
-    assert [r[0] for r in rates] == [0, 1, 2, 3]
-    assert rates[0][1] == 0.0 and all(a[1] < b[1] for a, b in itertools.pairwise(rates))
-    assert all(a[2] > b[2] for a, b in itertools.pairwise(rates))
-    with pytest.raises(ErilError, match="max_minutes"):
-        train_module.train_policy(rows, policy_config, BCConfig(max_epochs=1, lr_schedule="budget_cosine"))
+    _, record = train_module.train_policy(rows, policy_config, config)
+    assert len(used) == 4  # one step an epoch (one batch)
+    starts = [0.0, *record["history"]["elapsed_s"][:-1]]
+    expected = [config.lr * train_module.lr_factor(config, e, t) for e, t in enumerate(starts)]
+    assert used == pytest.approx(expected)
+    assert all(a > b for a, b in itertools.pairwise(used))  # it decays, by either clock
+    if schedule == "budget_cosine":
+        by_epoch = dataclasses.replace(config, lr_schedule="cosine")  # what budget_cosine must not be
+        assert used[1] != pytest.approx(config.lr * train_module.lr_factor(by_epoch, 1))
+        with pytest.raises(ErilError, match="max_minutes"):
+            train_module.train_policy(rows, policy_config, BCConfig(max_epochs=1, lr_schedule="budget_cosine"))
 
 
 def test_position_and_rotation_come_from_their_own_frames(trained, rows):
@@ -392,7 +395,8 @@ def test_a_killed_training_resumes_from_its_last_epoch_to_the_same_weights(rows,
     from eril.policy import train as train_module
     from eril.policy.object_frame.modeling_object_frame import ObjectFramePolicy
 
-    config = BCConfig(max_epochs=4, patience=4, batch_size=16)
+    # A decaying rate: the resumed epochs must step at the rates the uninterrupted run used.
+    config = BCConfig(max_epochs=4, patience=4, batch_size=16, lr_schedule="cosine")
     policy_config = policy_config_for(TASK, task_info, config)
     reference, reference_record = train_policy(rows, policy_config, config)
 
