@@ -19,6 +19,16 @@ def quat_xyzw_to_matrix(q: torch.Tensor) -> torch.Tensor:
     ).reshape(*q.shape[:-1], 3, 3)  # fmt: skip
 
 
+def matrix_to_euler_xyz(matrix: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotation matrices -> (..., 3) extrinsic x-y-z Euler angles [rad] (scipy "xyz":
+    R = Rz(c) Ry(b) Rx(a)). Away from gimbal lock (b = +-90 deg) it matches scipy; at it the split
+    between a and c is arbitrary, as in any Euler convention."""
+    a = torch.atan2(matrix[..., 2, 1], matrix[..., 2, 2])
+    b = torch.asin((-matrix[..., 2, 0]).clamp(-1.0, 1.0))
+    c = torch.atan2(matrix[..., 1, 0], matrix[..., 0, 0])
+    return torch.stack([a, b, c], dim=-1)
+
+
 def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Hamilton product of xyzw quaternions (..., 4)."""
     ax, ay, az, aw = a.unbind(-1)

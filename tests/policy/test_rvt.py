@@ -1,5 +1,7 @@
 """The RVT-style visual policy: renderer geometry, differentiable decoding, energy gradients."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -9,7 +11,7 @@ from eril.data.dataset import load_key_actions
 from eril.data.schema import read_info
 from eril.finetune.energy import energy_loss
 from eril.finetune.finetune import FinetuneConfig, finetune_policy
-from eril.geometry import euler_xyz_to_quat
+from eril.geometry import euler_xyz_to_quat, matrix_to_euler_xyz
 from eril.policy.data import attach_clouds, expert_rows, policy_batch
 from eril.policy.rvt.modeling_rvt import instruction_words
 from eril.policy.rvt.render import decode_position, render_views, target_heatmaps, view_coordinates
@@ -67,6 +69,13 @@ def test_euler_angles_to_quaternion_follow_scipy():
     assert np.allclose(euler_xyz_to_quat(torch.tensor(angles)).numpy(), expected, atol=1e-9)
 
 
+def test_matrix_to_euler_angles_follow_scipy_away_from_gimbal_lock():
+    angles = np.random.default_rng(1).uniform(-np.pi, np.pi, (50, 3))
+    angles[:, 1] *= 0.45  # pitch within +-81 deg
+    matrices = torch.tensor(Rotation.from_euler("xyz", angles).as_matrix())
+    assert np.allclose(matrix_to_euler_xyz(matrices).numpy(), angles, atol=1e-9)
+
+
 def test_instructions_hash_to_stable_words():
     assert instruction_words("Push the red button", 256) == instruction_words("push the  RED button", 256)
     assert len(set(instruction_words("push the red button", 4096))) == 4
@@ -101,6 +110,25 @@ def test_hard_and_soft_decoding_agree_within_one_voxel(trained):
     assert (out.position - hard_position).abs().max() <= voxel_m + 1e-6
     angle = 2 * torch.acos((out.quaternion * hard_quaternion).sum(-1).abs().clamp(max=1.0))
     assert torch.rad2deg(angle).max() <= 5.0 * np.sqrt(3) + 1e-3  # within one 5 deg bin per axis
+
+
+def test_the_keep_angle_prior_decodes_to_the_hands_orientation(trained):
+    # With every rotation logit but the gated prior zeroed, the decoded rotation is the hand's
+    # own: the prior's angles, the bins and the augmentation's yaw share one convention.
+    _, rows, policy, _ = trained
+    policy = copy.deepcopy(policy).train()  # training mode: the cloud and the hand turned at random
+    batch = policy_batch(expert_rows(rows), policy.config)
+    hand = Rotation.from_euler("xyz", np.random.default_rng(2).uniform(-1.2, 1.2, (len(rows), 3)))
+    batch["robot_state"][:, 17:21] = torch.tensor(hand.as_quat(), dtype=torch.float32)
+    nbins, last = policy.config.rotation_bins, policy.action_head[-1]
+    with torch.no_grad():
+        last.weight[: 3 * nbins] = 0.0
+        last.bias[: 3 * nbins] = 0.0
+        last.weight[-3:] = 0.0
+        last.bias[-3:] = 1.0
+        out = policy(batch)
+    dot = (out.quaternion * torch.tensor(hand.as_quat(), dtype=torch.float32)).sum(-1).abs().clamp(max=1.0)
+    assert torch.rad2deg(2 * torch.acos(dot)).max() < 5.0
 
 
 def test_energy_gradient_reaches_the_pixels_network(trained):

@@ -47,6 +47,17 @@ class RVTConfig(PolicyConfig):
     heads: int = 4
     vocabulary: int = 256  # hashed bag of words of the instruction
     rotation_bins: int = 72  # per Euler angle: 5 deg, as RVT
+    # The hand's own orientation as proprioception (RVT-2 reads the gripper pose too). The demos
+    # choose a block's or a shape's grasp yaw among its symmetric ones as the one nearest the
+    # hand's, and keep the hand's yaw on the way down and up: without it those targets are
+    # ambiguous. With it, the head also gates a von Mises prior (concentration
+    # ``keep_angle_kappa``) at the hand's current Euler angles into the rotation logits, so
+    # "keep the angle" is one number to learn rather than a map from angles to 72 bins.
+    hand_rotation: bool = True
+    # The rotation head also reads stage 2's tokens pooled under each view's heatmap (at 1/4 of
+    # the resolution, but 4x the channels of the decoder features it reads there too).
+    tokens_at_action: bool = True
+    keep_angle_kappa: float = 50.0
     heatmap_sigma_px: float = 1.5
     # Decoding: softmax over a (2w + 1)^3 window of voxels around the heatmaps' joint argmax, and a
     # circular expectation over +-w rotation bins around the argmax bin (differentiable in both).

@@ -52,7 +52,7 @@ import torch.nn.functional as F
 from scipy.spatial.transform import Rotation
 from torch import nn
 
-from eril.geometry import axis_quat, euler_xyz_to_quat, quat_multiply
+from eril.geometry import axis_quat, euler_xyz_to_quat, matrix_to_euler_xyz, quat_multiply, quat_xyzw_to_matrix
 from eril.policy.base import KeyframePolicy, PolicyOutput
 from eril.policy.rvt.configuration_rvt import RVTConfig
 from eril.policy.rvt.render import (
@@ -144,14 +144,21 @@ class RVTPolicy(KeyframePolicy):
                 words[v, word] = 1.0
         self.register_buffer("instruction_bag", words)
         self.instruction = nn.Linear(config.vocabulary, w)
-        self.proprio1 = nn.Linear(3 + config.max_key_actions, w)
-        self.proprio2 = nn.Linear(3 + config.max_key_actions, w)
+        hand = 6 if config.hand_rotation else 0  # two columns of the hand's rotation matrix
+        self.proprio1 = nn.Linear(3 + hand + config.max_key_actions, w)
+        self.proprio2 = nn.Linear(3 + hand + config.max_key_actions, w)
         self.stage1 = _Stage(config)
         self.stage2 = _Stage(config)
-        pooled = 3 * (c + w)  # per view: heatmap-pooled decoder features + max-pooled tokens
+        # per view: heatmap-pooled decoder features (and tokens) + max-pooled tokens
+        pooled = 3 * (c + w + (w if config.tokens_at_action else 0)) + hand
+        gates = 3 if config.hand_rotation else 0  # per Euler axis: how much to keep the hand's angle
         self.action_head = nn.Sequential(
-            nn.Linear(pooled, 2 * w), nn.GELU(), nn.Linear(2 * w, 3 * config.rotation_bins + 2)
+            nn.Linear(pooled, 2 * w), nn.GELU(), nn.Linear(2 * w, 3 * config.rotation_bins + 2 + gates)
         )
+        if gates:  # start with no prior: the gates are learned from zero
+            last = self.action_head[-1]
+            nn.init.zeros_(last.weight[-gates:])
+            nn.init.zeros_(last.bias[-gates:])
 
     # ------------------------------------------------------------------ geometry
     def to_cube(self, xyz: torch.Tensor) -> torch.Tensor:
@@ -189,11 +196,17 @@ class RVTPolicy(KeyframePolicy):
         rgb = cloud[..., 3:6]
         tcp = self._rotate_z(self.to_cube(batch["robot_state"][:, 14:17].float()), yaw) + shift
         k = F.one_hot(batch["k"].long().clamp(0, config.max_key_actions - 1), config.max_key_actions).float()
+        proprio = [tcp]
+        if config.hand_rotation:  # the hand's orientation, turned by the same yaw as the cloud
+            hand_quat = quat_multiply(axis_quat(yaw, 2), batch["robot_state"][:, 17:21].float())
+            hand_matrix = quat_xyzw_to_matrix(hand_quat)
+            hand = hand_matrix[..., :2].reshape(b, 6)
+            proprio.append(hand)
         variation = batch["variation"].long().clamp(0, self.instruction_bag.shape[0] - 1)
         instruction = self.instruction(self.instruction_bag[variation])
 
         # Stage 1: the whole scene.
-        context1 = instruction + self.proprio1(torch.cat([tcp, k], dim=-1))
+        context1 = instruction + self.proprio1(torch.cat([*proprio, k], dim=-1))
         logits1, _, _ = self.stage1(render_views(torch.cat([xyz, rgb], dim=-1), s), context1)
         log_probs1 = view_log_probs(logits1)
         coarse, _ = decode_position(log_probs1, config.decode_window, config.decode_temperature)
@@ -205,7 +218,7 @@ class RVTPolicy(KeyframePolicy):
         else:
             centre = coarse
         xyz2 = (xyz - centre[:, None, :]) * zoom
-        context2 = instruction + self.proprio2(torch.cat([(tcp - centre) * zoom, k], dim=-1))
+        context2 = instruction + self.proprio2(torch.cat([(tcp - centre) * zoom, *proprio[1:], k], dim=-1))
         logits2, y0, tokens = self.stage2(render_views(torch.cat([xyz2, rgb], dim=-1), s), context2)
         log_probs2 = view_log_probs(logits2)
         fine, _ = decode_position(log_probs2, config.decode_window, config.decode_temperature)
@@ -213,10 +226,20 @@ class RVTPolicy(KeyframePolicy):
         # Rotation and flags from stage 2: features under each view's heatmap, and max-pooled tokens.
         probs = log_probs2.exp().reshape(b * 3, 1, s * s)
         at_action = (probs * y0.flatten(2)).sum(-1).reshape(b, -1)
-        features = torch.cat([at_action, tokens.amax(dim=2).reshape(b, -1)], dim=-1)
+        pooled = [at_action, tokens.amax(dim=2).reshape(b, -1)]
+        if config.tokens_at_action:  # the heatmap summed over each token's 4 x 4 pixels
+            token_probs = F.avg_pool2d(probs.reshape(b * 3, 1, s, s), 4).reshape(b, 3, -1, 1) * 16
+            pooled.append((token_probs * tokens).sum(2).reshape(b, -1))
+        features = torch.cat([*pooled, *proprio[1:]], dim=-1)
         head = self.action_head(features)
         nbins = config.rotation_bins
         rotation_logits = head[:, : 3 * nbins].reshape(b, 3, nbins)
+        if config.hand_rotation:
+            # log of a von Mises bump at the hand's angles (0 there), times a learned gate per axis
+            hand_angles = matrix_to_euler_xyz(hand_matrix)  # (B, 3)
+            bump = torch.cos(self._bin_centres() - hand_angles[..., None]) - 1.0  # (B, 3, bins)
+            gates = head[:, 3 * nbins + 2 :]
+            rotation_logits = rotation_logits + gates[..., None] * config.keep_angle_kappa * bump
 
         # Back from the augmented cube to the world: undo the shift, then the yaw.
         position = self.from_cube(self._rotate_z(centre + fine / zoom - shift, -yaw))
