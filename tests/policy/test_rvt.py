@@ -145,11 +145,15 @@ def test_energy_gradient_reaches_the_pixels_network(trained):
     # The first convolution reads the rendered pixels: the energy gradient gets there, in both stages.
     for stage in (policy.stage1, policy.stage2):
         assert stage.enc0.net[0].weight.grad.abs().sum() > 0
-    # One small step along it lowers the predicted work of the decoded actions.
+    # One small step down the whole gradient lowers the predicted work of the decoded actions
+    # (norm 1e-5 over all parameters: a step of 1e-4 can already move a stage-1 argmax voxel,
+    # which re-centres stage 2, a jump the gradient does not see).
+    grads = [p.grad for p in policy.parameters() if p.grad is not None]
+    norm = torch.sqrt(sum((g * g).sum() for g in grads))
     with torch.no_grad():
         for p in policy.parameters():
             if p.grad is not None:
-                p -= 1e-3 * p.grad / (p.grad.norm() + 1e-12)
+                p -= 1e-5 * p.grad / norm
         assert float(energy_loss(predictor, policy(batch), batch)) < float(loss)
 
 

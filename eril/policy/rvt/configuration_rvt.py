@@ -54,9 +54,6 @@ class RVTConfig(PolicyConfig):
     # ``keep_angle_kappa``) at the hand's current Euler angles into the rotation logits, so
     # "keep the angle" is one number to learn rather than a map from angles to 72 bins.
     hand_rotation: bool = True
-    # The rotation head also reads stage 2's tokens pooled under each view's heatmap (at 1/4 of
-    # the resolution, but 4x the channels of the decoder features it reads there too).
-    tokens_at_action: bool = True
     keep_angle_kappa: float = 50.0
     heatmap_sigma_px: float = 1.5
     # Decoding: softmax over a (2w + 1)^3 window of voxels around the heatmaps' joint argmax, and a

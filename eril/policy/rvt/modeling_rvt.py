@@ -149,8 +149,7 @@ class RVTPolicy(KeyframePolicy):
         self.proprio2 = nn.Linear(3 + hand + config.max_key_actions, w)
         self.stage1 = _Stage(config)
         self.stage2 = _Stage(config)
-        # per view: heatmap-pooled decoder features (and tokens) + max-pooled tokens
-        pooled = 3 * (c + w + (w if config.tokens_at_action else 0)) + hand
+        pooled = 3 * (c + w) + hand  # per view: heatmap-pooled decoder features + max-pooled tokens
         gates = 3 if config.hand_rotation else 0  # per Euler axis: how much to keep the hand's angle
         self.action_head = nn.Sequential(
             nn.Linear(pooled, 2 * w), nn.GELU(), nn.Linear(2 * w, 3 * config.rotation_bins + 2 + gates)
@@ -226,11 +225,7 @@ class RVTPolicy(KeyframePolicy):
         # Rotation and flags from stage 2: features under each view's heatmap, and max-pooled tokens.
         probs = log_probs2.exp().reshape(b * 3, 1, s * s)
         at_action = (probs * y0.flatten(2)).sum(-1).reshape(b, -1)
-        pooled = [at_action, tokens.amax(dim=2).reshape(b, -1)]
-        if config.tokens_at_action:  # the heatmap summed over each token's 4 x 4 pixels
-            token_probs = F.avg_pool2d(probs.reshape(b * 3, 1, s, s), 4).reshape(b, 3, -1, 1) * 16
-            pooled.append((token_probs * tokens).sum(2).reshape(b, -1))
-        features = torch.cat([*pooled, *proprio[1:]], dim=-1)
+        features = torch.cat([at_action, tokens.amax(dim=2).reshape(b, -1), *proprio[1:]], dim=-1)
         head = self.action_head(features)
         nbins = config.rotation_bins
         rotation_logits = head[:, : 3 * nbins].reshape(b, 3, nbins)
@@ -238,7 +233,10 @@ class RVTPolicy(KeyframePolicy):
             # log of a von Mises bump at the hand's angles (0 there), times a learned gate per axis
             hand_angles = matrix_to_euler_xyz(hand_matrix)  # (B, 3)
             bump = torch.cos(self._bin_centres() - hand_angles[..., None]) - 1.0  # (B, 3, bins)
-            gates = head[:, 3 * nbins + 2 :]
+            # Near gimbal lock (pitch +-90 deg: side grasps) the hand's x and z angles are split
+            # arbitrarily and swing with tiny turns: fade their bumps out there (cos^2 pitch).
+            fade = torch.cos(hand_angles[:, 1]) ** 2
+            gates = head[:, 3 * nbins + 2 :] * torch.stack([fade, torch.ones_like(fade), fade], dim=-1)
             rotation_logits = rotation_logits + gates[..., None] * config.keep_angle_kappa * bump
 
         # Back from the augmented cube to the world: undo the shift, then the yaw.
