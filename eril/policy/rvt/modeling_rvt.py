@@ -2,9 +2,9 @@
 
 What it sees: the fused cloud of RLBench's four cameras (:mod:`eril.sim.point_cloud`; at most a
 quarter of its points on the table plane, so the objects get one point per 5 mm voxel), the
-TCP position and the key-action index (RVT's proprioception), and the instruction of the
-variation as a hashed bag of words (no pretrained language model can be downloaded here; words
-shared between instructions share embeddings). No object state.
+TCP position, the hand's orientation and the key-action index (RVT-2's proprioception), and the
+instruction of the variation as a hashed bag of words (no pretrained language model can be
+downloaded here; words shared between instructions share embeddings). No object state.
 
 How (RVT-2, scaled to 2 cores):
 
@@ -21,7 +21,10 @@ How (RVT-2, scaled to 2 cores):
    (8 mm a pixel; in training around the target moved by up to 5 cm, RVT-2's teacher forcing)
    and predicts the heatmaps again, and from its features the rotation (3 x 72 Euler bins,
    scipy "xyz", 5 deg), gripper and collision logits: each view's features pooled under its own
-   heatmap (the features where the action is) and its max-pooled tokens.
+   heatmap (the features where the action is) and its max-pooled tokens. The rotation logits
+   also get a von Mises bump at the hand's current Euler angles, scaled by a learned gate per
+   axis: the demos keep the hand's yaw on the way down and up, which a gate says in one number
+   (validation rotation error 16.8 -> 8.7 deg, every "keep" key action within 10 deg).
 
 The sizes (32 px, width 64, one layer each way per stage, 0.38 M parameters) are what 2 cores
 train: measured 37 samples/s on one thread of a loaded machine (a 128-wide model with two
