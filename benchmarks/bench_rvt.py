@@ -10,7 +10,9 @@ as a rollout sees it (the environment rendering and fusing the four cameras, the
 Prints one table; the figures depend on the machine and its load (say which when you quote them).
 Measured on the idle 2-core machine (close_jar, batch 32): 60.5 training samples/s on one
 thread, 61.3 on two; fine-tuning step 0.53 s without and 0.54 s with the energy term (1.03x);
-network 11.6 ms and cameras + fusion 53 ms per key action.
+network 11.6 ms and cameras + fusion 53 ms per key action. 2026-12-18, the model reading the
+hand's orientation, idle machine: 52.8 samples/s on one thread, steps 0.606 and 0.617 s
+(1.02x), network 14.6 ms, cameras + fusion 69.6 ms.
 """
 
 from __future__ import annotations
