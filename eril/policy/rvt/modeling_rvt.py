@@ -24,7 +24,8 @@ How (RVT-2, scaled to 2 cores):
    heatmap (the features where the action is) and its max-pooled tokens. The rotation logits
    also get a von Mises bump at the hand's current Euler angles, scaled by a learned gate per
    axis: the demos keep the hand's yaw on the way down and up, which a gate says in one number
-   (validation rotation error 16.8 -> 8.7 deg, every "keep" key action within 10 deg).
+   (validation rotation error 16.8 -> 8.7 deg; in stack_blocks every key action that keeps
+   the yaw is within 10 deg). Near gimbal lock (side grasps) the x and z bumps fade out.
 
 The sizes (32 px, width 64, one layer each way per stage, 0.38 M parameters) are what 2 cores
 train: measured 37 samples/s on one thread of a loaded machine (a 128-wide model with two
