@@ -131,6 +131,26 @@ def test_the_keep_angle_prior_decodes_to_the_hands_orientation(trained):
     assert torch.rad2deg(2 * torch.acos(dot)).max() < 5.0
 
 
+def test_the_keep_angle_prior_leaves_x_and_z_alone_at_gimbal_lock(trained):
+    # A side grasp (pitch 90 deg) splits its x and z angles arbitrarily: the prior must not pull
+    # either axis there, while it still pulls the pitch.
+    _, rows, policy, _ = trained
+    policy = copy.deepcopy(policy).eval()
+    batch = policy_batch(expert_rows(rows), policy.config)
+    side = Rotation.from_euler("xyz", [[0.7, np.pi / 2, -0.4]] * len(rows))
+    batch["robot_state"][:, 17:21] = torch.tensor(side.as_quat(), dtype=torch.float32)
+    nbins, last = policy.config.rotation_bins, policy.action_head[-1]
+    with torch.no_grad():
+        last.weight[: 3 * nbins] = 0.0
+        last.bias[: 3 * nbins] = 0.0
+        last.weight[-3:] = 0.0
+        last.bias[-3:] = 1.0
+        logits = policy(batch).extras["rotation_logits"]
+    spread = logits.amax(-1) - logits.amin(-1)  # (B, 3): 0 where an axis has no prior
+    assert spread[:, [0, 2]].max() < 1e-3 * policy.config.keep_angle_kappa
+    assert spread[:, 1].min() > policy.config.keep_angle_kappa
+
+
 def test_energy_gradient_reaches_the_pixels_network(trained):
     frame, rows, policy, _ = trained
     predictor = train_predictor(
