@@ -112,20 +112,27 @@ def test_hard_and_soft_decoding_agree_within_one_voxel(trained):
     assert torch.rad2deg(angle).max() <= 5.0 * np.sqrt(3) + 1e-3  # within one 5 deg bin per axis
 
 
-def test_the_keep_angle_prior_decodes_to_the_hands_orientation(trained):
-    # With every rotation logit but the gated prior zeroed, the decoded rotation is the hand's
-    # own: the prior's angles, the bins and the augmentation's yaw share one convention.
-    _, rows, policy, _ = trained
-    policy = copy.deepcopy(policy).train()  # training mode: the cloud and the hand turned at random
-    batch = policy_batch(expert_rows(rows), policy.config)
-    hand = Rotation.from_euler("xyz", np.random.default_rng(2).uniform(-1.2, 1.2, (len(rows), 3)))
-    batch["robot_state"][:, 17:21] = torch.tensor(hand.as_quat(), dtype=torch.float32)
+def _prior_only(policy):
+    """A copy whose rotation logits are the keep-angle prior alone, every gate at 1."""
+    policy = copy.deepcopy(policy)
     nbins, last = policy.config.rotation_bins, policy.action_head[-1]
     with torch.no_grad():
         last.weight[: 3 * nbins] = 0.0
         last.bias[: 3 * nbins] = 0.0
         last.weight[-3:] = 0.0
         last.bias[-3:] = 1.0
+    return policy
+
+
+def test_the_keep_angle_prior_decodes_to_the_hands_orientation(trained):
+    # With every rotation logit but the gated prior zeroed, the decoded rotation is the hand's
+    # own: the prior's angles, the bins and the augmentation's yaw share one convention.
+    _, rows, policy, _ = trained
+    policy = _prior_only(policy).train()  # training mode: the cloud and the hand turned at random
+    batch = policy_batch(expert_rows(rows), policy.config)
+    hand = Rotation.from_euler("xyz", np.random.default_rng(2).uniform(-1.2, 1.2, (len(rows), 3)))
+    batch["robot_state"][:, 17:21] = torch.tensor(hand.as_quat(), dtype=torch.float32)
+    with torch.no_grad():
         out = policy(batch)
     dot = (out.quaternion * torch.tensor(hand.as_quat(), dtype=torch.float32)).sum(-1).abs().clamp(max=1.0)
     assert torch.rad2deg(2 * torch.acos(dot)).max() < 5.0
@@ -135,16 +142,11 @@ def test_the_keep_angle_prior_leaves_x_and_z_alone_at_gimbal_lock(trained):
     # A side grasp (pitch 90 deg) splits its x and z angles arbitrarily: the prior must not pull
     # either axis there, while it still pulls the pitch.
     _, rows, policy, _ = trained
-    policy = copy.deepcopy(policy).eval()
+    policy = _prior_only(policy).eval()
     batch = policy_batch(expert_rows(rows), policy.config)
     side = Rotation.from_euler("xyz", [[0.7, np.pi / 2, -0.4]] * len(rows))
     batch["robot_state"][:, 17:21] = torch.tensor(side.as_quat(), dtype=torch.float32)
-    nbins, last = policy.config.rotation_bins, policy.action_head[-1]
     with torch.no_grad():
-        last.weight[: 3 * nbins] = 0.0
-        last.bias[: 3 * nbins] = 0.0
-        last.weight[-3:] = 0.0
-        last.bias[-3:] = 1.0
         logits = policy(batch).extras["rotation_logits"]
     spread = logits.amax(-1) - logits.amin(-1)  # (B, 3): 0 where an axis has no prior
     assert spread[:, [0, 2]].max() < 1e-3 * policy.config.keep_angle_kappa
