@@ -4,8 +4,8 @@ AdamW with weight decay on the policy's L_task, minibatches, a constant learning
 ``lr_schedule="cosine"``, a decay over ``max_epochs``: measured on the object-frame policy it
 helped push_buttons and stack_blocks by ~20 points and took light_bulb_in from 60 to 2 %, a late
 frame losing its competition once the rate fell; with ``lr_schedule="budget_cosine"``, the same
-decay over the ``max_minutes`` budget, the visual policy's default), early stopping on validation episodes (split
-by episode, never by key action), the best epoch's weights kept.
+decay over the ``max_minutes`` budget, the visual policy's default), early stopping on
+validation episodes (split by episode, never by key action), the best epoch's weights kept.
 """
 
 from __future__ import annotations

@@ -199,17 +199,16 @@ class RVTPolicy(KeyframePolicy):
         rgb = cloud[..., 3:6]
         tcp = self._rotate_z(self.to_cube(batch["robot_state"][:, 14:17].float()), yaw) + shift
         k = F.one_hot(batch["k"].long().clamp(0, config.max_key_actions - 1), config.max_key_actions).float()
-        proprio = [tcp]
-        if config.hand_rotation:  # the hand's orientation, turned by the same yaw as the cloud
+        hand: list[torch.Tensor] = []  # the hand's orientation, turned by the same yaw as the cloud
+        if config.hand_rotation:
             hand_quat = quat_multiply(axis_quat(yaw, 2), batch["robot_state"][:, 17:21].float())
             hand_matrix = quat_xyzw_to_matrix(hand_quat)
-            hand = hand_matrix[..., :2].reshape(b, 6)
-            proprio.append(hand)
+            hand.append(hand_matrix[..., :2].reshape(b, 6))
         variation = batch["variation"].long().clamp(0, self.instruction_bag.shape[0] - 1)
         instruction = self.instruction(self.instruction_bag[variation])
 
         # Stage 1: the whole scene.
-        context1 = instruction + self.proprio1(torch.cat([*proprio, k], dim=-1))
+        context1 = instruction + self.proprio1(torch.cat([tcp, *hand, k], dim=-1))
         logits1, _, _ = self.stage1(render_views(torch.cat([xyz, rgb], dim=-1), s), context1)
         log_probs1 = view_log_probs(logits1)
         coarse, _ = decode_position(log_probs1, config.decode_window, config.decode_temperature)
@@ -221,7 +220,7 @@ class RVTPolicy(KeyframePolicy):
         else:
             centre = coarse
         xyz2 = (xyz - centre[:, None, :]) * zoom
-        context2 = instruction + self.proprio2(torch.cat([(tcp - centre) * zoom, *proprio[1:], k], dim=-1))
+        context2 = instruction + self.proprio2(torch.cat([(tcp - centre) * zoom, *hand, k], dim=-1))
         logits2, y0, tokens = self.stage2(render_views(torch.cat([xyz2, rgb], dim=-1), s), context2)
         log_probs2 = view_log_probs(logits2)
         fine, _ = decode_position(log_probs2, config.decode_window, config.decode_temperature)
@@ -229,7 +228,7 @@ class RVTPolicy(KeyframePolicy):
         # Rotation and flags from stage 2: features under each view's heatmap, and max-pooled tokens.
         probs = log_probs2.exp().reshape(b * 3, 1, s * s)
         at_action = (probs * y0.flatten(2)).sum(-1).reshape(b, -1)
-        features = torch.cat([at_action, tokens.amax(dim=2).reshape(b, -1), *proprio[1:]], dim=-1)
+        features = torch.cat([at_action, tokens.amax(dim=2).reshape(b, -1), *hand], dim=-1)
         head = self.action_head(features)
         nbins = config.rotation_bins
         rotation_logits = head[:, : 3 * nbins].reshape(b, 3, nbins)
