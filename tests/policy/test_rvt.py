@@ -13,10 +13,12 @@ from eril.finetune.energy import energy_loss
 from eril.finetune.finetune import FinetuneConfig, finetune_policy
 from eril.geometry import euler_xyz_to_quat, matrix_to_euler_xyz
 from eril.policy.data import attach_clouds, expert_rows, policy_batch
-from eril.policy.rvt.modeling_rvt import instruction_words
+from eril.policy.rvt.configuration_rvt import RVTConfig
+from eril.policy.rvt.modeling_rvt import instruction_tokens, instruction_words, token_bin
 from eril.policy.rvt.render import decode_position, render_views, target_heatmaps, view_coordinates
 from eril.policy.train import BCConfig, policy_config_for, train_policy
 from eril.predictor.train import PredictorConfig, task_rows, train_predictor
+from eril.tasks.registry import TASK_NAMES, make_task
 
 TASK = "push_buttons"
 SETTINGS = {"point_cloud_points": 1024}
@@ -78,7 +80,20 @@ def test_matrix_to_euler_angles_follow_scipy_away_from_gimbal_lock():
 
 def test_instructions_hash_to_stable_words():
     assert instruction_words("Push the red button", 256) == instruction_words("push the  RED button", 256)
-    assert len(set(instruction_words("push the red button", 4096))) == 4
+    assert len(set(instruction_words("push the red button", 4096))) == 8  # words and clause-tagged words
+
+
+def test_instruction_words_keep_the_order_of_clauses():
+    first, second = "push the red, then the cyan button", "push the cyan, then the red button"
+    assert sorted(instruction_words(first, 4096)) != sorted(instruction_words(second, 4096))
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_no_two_tokens_of_a_tasks_instructions_share_a_bin(task):
+    task_obj = make_task(task)
+    texts = {task_obj.describe(v) for v in range(task_obj.num_variations)}
+    tokens = sorted({t for text in texts for t in instruction_tokens(text)})
+    assert len({token_bin(t, RVTConfig.vocabulary) for t in tokens}) == len(tokens)
 
 
 @pytest.fixture(scope="module")

@@ -45,7 +45,9 @@ class RVTConfig(PolicyConfig):
     within_view_layers: int = 1
     cross_view_layers: int = 1
     heads: int = 4
-    vocabulary: int = 256  # hashed bag of words of the instruction
+    # Hashed bag of the instruction's words, each also tagged with its clause's ordinal (the order
+    # of push_buttons' colours); 4096 bins: no two words of one task's instructions share a bin.
+    vocabulary: int = 4096
     rotation_bins: int = 72  # per Euler angle: 5 deg, as RVT
     # The hand's own orientation as proprioception (RVT-2 reads the gripper pose too). The demos
     # choose a block's or a shape's grasp yaw among its symmetric ones as the one nearest the

@@ -67,10 +67,25 @@ from eril.policy.rvt.render import (
 )
 
 
+def instruction_tokens(text: str) -> list[str]:
+    """The words of an instruction, each twice: alone, and tagged with the ordinal of its clause
+    (clauses split at commas and "then"). A plain bag loses the order, and push_buttons' "push
+    the red, then the cyan button" needs it: the first press is the first colour."""
+    tokens: list[str] = []
+    for c, clause in enumerate(re.split(r"\s*(?:,\s*then\b|,|\bthen\b)\s*", text.lower())):
+        for word in re.findall(r"[a-z0-9]+", clause):
+            tokens += [word, f"{c}:{word}"]
+    return tokens
+
+
+def token_bin(token: str, vocabulary: int) -> int:
+    """The hashed id of one token (sha256: stable across processes and machines)."""
+    return int.from_bytes(hashlib.sha256(token.encode()).digest()[:4], "little") % vocabulary
+
+
 def instruction_words(text: str, vocabulary: int) -> list[int]:
-    """Hashed word ids of an instruction (sha256, stable across processes and machines)."""
-    words = re.findall(r"[a-z0-9]+", text.lower())
-    return [int.from_bytes(hashlib.sha256(w.encode()).digest()[:4], "little") % vocabulary for w in words]
+    """Hashed ids of an instruction's tokens."""
+    return [token_bin(t, vocabulary) for t in instruction_tokens(text)]
 
 
 class _Block(nn.Module):
@@ -99,6 +114,12 @@ class _Stage(nn.Module):
         self.tokens_per_view = (s // 4) ** 2
         self.enc0 = _Block(10, c)
         self.enc1 = _Block(c, 2 * c)
+        # FiLM of both encoder blocks by the context (instruction, proprioception, k): "the red
+        # block" is a product of a pixel's colour and a word, which an added context cannot
+        # express before attention. Starts as the identity.
+        self.film = nn.Linear(w, 2 * (c + 2 * c))
+        nn.init.zeros_(self.film.weight)
+        nn.init.zeros_(self.film.bias)
         self.to_tokens = nn.Conv2d(2 * c, w, 2, stride=2)
         self.position_embedding = nn.Parameter(torch.zeros(3 * self.tokens_per_view, w))
         nn.init.normal_(self.position_embedding, std=0.02)
@@ -117,8 +138,11 @@ class _Stage(nn.Module):
         """(B, 3, 10, S, S) views, (B, W) context -> heatmap logits (B, 3, S, S), decoder
         features (3B, C, S, S), tokens (B, 3, T, W)."""
         b, s, t = views.shape[0], self.size, self.tokens_per_view
-        x0 = self.enc0(views.reshape(b * 3, 10, s, s))
-        x1 = self.enc1(F.max_pool2d(x0, 2))
+        c = self.enc0.net[0].out_channels
+        film = self.film(context).repeat_interleave(3, dim=0)[:, :, None, None]  # per view
+        scale0, shift0, scale1, shift1 = film.split([c, c, 2 * c, 2 * c], dim=1)
+        x0 = self.enc0(views.reshape(b * 3, 10, s, s)) * (1 + scale0) + shift0
+        x1 = self.enc1(F.max_pool2d(x0, 2)) * (1 + scale1) + shift1
         tokens = self.to_tokens(x1).flatten(2).transpose(1, 2).reshape(b, 3 * t, -1)
         tokens = (tokens + self.position_embedding + context[:, None, :]).reshape(b * 3, t, -1)
         for layer in self.within:
