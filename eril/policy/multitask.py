@@ -38,7 +38,7 @@ from eril.resume import check_or_retrain, frame_fingerprint
 
 # Task-specific buffers: recomputed for each task's copy (the instruction bag from its
 # descriptions, the demo length from its demos), never copied from the joint model.
-TASK_BUFFERS = ("instruction_bag", "demo_length")
+TASK_BUFFERS = ("instruction_bag", "clause_words", "demo_length")
 
 
 def joint_rows(frame: pd.DataFrame, task_configs: dict, dataset) -> tuple[pd.DataFrame, dict[str, int]]:

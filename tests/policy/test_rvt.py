@@ -13,8 +13,9 @@ from eril.finetune.energy import energy_loss
 from eril.finetune.finetune import FinetuneConfig, finetune_policy
 from eril.geometry import euler_xyz_to_quat, matrix_to_euler_xyz
 from eril.policy.data import attach_clouds, expert_rows, policy_batch
+from eril.policy.factory import make_policy
 from eril.policy.rvt.configuration_rvt import RVTConfig
-from eril.policy.rvt.modeling_rvt import instruction_tokens, instruction_words, token_bin
+from eril.policy.rvt.modeling_rvt import COLOUR_NAMES, instruction_tokens, instruction_words, token_bin
 from eril.policy.rvt.render import decode_position, render_views, target_heatmaps, view_coordinates
 from eril.policy.train import BCConfig, policy_config_for, train_policy
 from eril.predictor.train import PredictorConfig, task_rows, train_predictor
@@ -89,11 +90,29 @@ def test_instruction_words_keep_the_order_of_clauses():
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
-def test_no_two_tokens_of_a_tasks_instructions_share_a_bin(task):
+def test_no_two_tokens_of_a_tasks_instructions_nor_colour_names_share_a_bin(task):
     task_obj = make_task(task)
     texts = {task_obj.describe(v) for v in range(task_obj.num_variations)}
-    tokens = sorted({t for text in texts for t in instruction_tokens(text)})
+    tokens = sorted({t for text in texts for t in instruction_tokens(text)} | set(COLOUR_NAMES))
     assert len({token_bin(t, RVTConfig.vocabulary) for t in tokens}) == len(tokens)
+
+
+def test_colour_channels_match_pixels_to_each_clauses_prototype():
+    descriptions = ["push the red, then the cyan button"]
+    policy = make_policy(RVTConfig(task=TASK, num_variations=1, descriptions=descriptions, point_cloud_points=8))
+    with torch.no_grad():
+        for word, rgb in (("red", (1.0, 0.0, 0.0)), ("cyan", (0.0, 1.0, 1.0))):
+            policy.word_colour.weight[token_bin(word, policy.config.vocabulary)] = torch.tensor(rgb)
+            policy.word_weight.weight[token_bin(word, policy.config.vocabulary)] = 10.0  # the clause's colour word
+        views = torch.zeros(1, 3, 10, 4, 4)
+        views[:, :, 6] = -1.0  # empty
+        views[0, 0, 3:7, 0, 0] = torch.tensor([1.0, 0.0, 0.0, 0.0])  # a red point in the top view
+        views[0, 0, 3:7, 0, 1] = torch.tensor([0.0, 1.0, 1.0, 0.0])  # a cyan one
+        match = policy._with_colour_match(views, policy._colour_prototypes(torch.tensor([0])))[0, 0, 10:]
+    assert match.shape == (3, 4, 4)
+    assert match[0, 0, 0] > 0.99 and match[0, 0, 1] < 0.01  # clause 0: red
+    assert match[1, 0, 1] > 0.99 and match[1, 0, 0] < 0.01  # clause 1: cyan
+    assert match[2].abs().max() == 0.0 and match[:, 1:].abs().max() == 0.0  # no third clause; empty pixels
 
 
 @pytest.fixture(scope="module")

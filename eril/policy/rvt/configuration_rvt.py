@@ -48,6 +48,14 @@ class RVTConfig(PolicyConfig):
     # Hashed bag of the instruction's words, each also tagged with its clause's ordinal (the order
     # of push_buttons' colours); 4096 bins: no two words of one task's instructions share a bin.
     vocabulary: int = 4096
+    # Colour words grounded in pixels: every word learns an RGB prototype and a weight; each of
+    # the instruction's first ``colour_clauses`` clauses gets the weighted prototype of its words,
+    # and each view gets one channel per clause, how close each pixel's colour is to it (Gaussian,
+    # ``colour_sigma`` in RGB units). A pretrained vision-language model would know "maroon"; we
+    # can download none, and a colour learned through the heatmap alone was not learned (the
+    # right one of light_bulb_in's two holders at chance, 47 %, after 18 single-task epochs).
+    colour_clauses: int = 3
+    colour_sigma: float = 0.15
     rotation_bins: int = 72  # per Euler angle: 5 deg, as RVT
     # The hand's own orientation as proprioception (RVT-2 reads the gripper pose too). The demos
     # choose a block's or a shape's grasp yaw among its symmetric ones as the one nearest the
@@ -77,6 +85,8 @@ class RVTConfig(PolicyConfig):
             raise PolicyConfigError(f"zoom must be at least 1, got {self.zoom}")
         if self.point_cloud_points < 1:
             raise PolicyConfigError("the rvt policy reads a point cloud: point_cloud_points must be at least 1")
+        if self.colour_clauses < 0 or self.colour_sigma <= 0:
+            raise PolicyConfigError("colour_clauses must be at least 0 and colour_sigma positive")
         if self.width % self.heads:
             raise PolicyConfigError(f"width {self.width} must be divisible by heads {self.heads}")
         if len(self.scene_low) != 3 or len(self.scene_high) != 3:

@@ -66,16 +66,30 @@ from eril.policy.rvt.render import (
     view_log_probs,
 )
 
+# What a pretrained vision-language model would bring for colours, which we cannot download: the
+# sRGB of common colour names (the web colours, and the colour wheel's tertiary hues for azure,
+# violet and rose). Only the initial prototypes of these words; training moves them.
+COLOUR_NAMES: dict[str, tuple[float, float, float]] = {
+    "red": (1.0, 0.0, 0.0), "maroon": (0.5, 0.0, 0.0), "lime": (0.0, 1.0, 0.0), "green": (0.0, 0.5, 0.0),
+    "blue": (0.0, 0.0, 1.0), "navy": (0.0, 0.0, 0.5), "yellow": (1.0, 1.0, 0.0), "cyan": (0.0, 1.0, 1.0),
+    "magenta": (1.0, 0.0, 1.0), "silver": (0.75, 0.75, 0.75), "gray": (0.5, 0.5, 0.5), "grey": (0.5, 0.5, 0.5),
+    "orange": (1.0, 0.65, 0.0), "olive": (0.5, 0.5, 0.0), "purple": (0.5, 0.0, 0.5), "teal": (0.0, 0.5, 0.5),
+    "azure": (0.0, 0.5, 1.0), "violet": (0.5, 0.0, 1.0), "rose": (1.0, 0.0, 0.5), "black": (0.0, 0.0, 0.0),
+    "white": (1.0, 1.0, 1.0),
+}  # fmt: skip
+
+
+def instruction_clauses(text: str) -> list[list[str]]:
+    """The words of an instruction, clause by clause (split at commas and "then")."""
+    clauses = re.split(r"\s*(?:,\s*then\b|,|\bthen\b)\s*", text.lower())
+    return [words for words in (re.findall(r"[a-z0-9]+", c) for c in clauses) if words]
+
 
 def instruction_tokens(text: str) -> list[str]:
-    """The words of an instruction, each twice: alone, and tagged with the ordinal of its clause
-    (clauses split at commas and "then"). A plain bag loses the order, and push_buttons' "push
-    the red, then the cyan button" needs it: the first press is the first colour."""
-    tokens: list[str] = []
-    for c, clause in enumerate(re.split(r"\s*(?:,\s*then\b|,|\bthen\b)\s*", text.lower())):
-        for word in re.findall(r"[a-z0-9]+", clause):
-            tokens += [word, f"{c}:{word}"]
-    return tokens
+    """The words of an instruction, each twice: alone, and tagged with the ordinal of its clause.
+    A plain bag loses the order, and push_buttons' "push the red, then the cyan button" needs
+    it: the first press is the first colour."""
+    return [t for c, words in enumerate(instruction_clauses(text)) for w in words for t in (w, f"{c}:{w}")]
 
 
 def token_bin(token: str, vocabulary: int) -> int:
@@ -112,7 +126,8 @@ class _Stage(nn.Module):
         c, w, s = config.channels, config.width, config.image_size
         self.size = s
         self.tokens_per_view = (s // 4) ** 2
-        self.enc0 = _Block(10, c)
+        self.in_channels = 10 + config.colour_clauses
+        self.enc0 = _Block(self.in_channels, c)
         self.enc1 = _Block(c, 2 * c)
         # FiLM of both encoder blocks by the context (instruction, proprioception, k): "the red
         # block" is a product of a pixel's colour and a word, which an added context cannot
@@ -135,13 +150,13 @@ class _Stage(nn.Module):
         self.heatmap = nn.Conv2d(c, 1, 1)
 
     def forward(self, views: torch.Tensor, context: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """(B, 3, 10, S, S) views, (B, W) context -> heatmap logits (B, 3, S, S), decoder
+        """(B, 3, 10 + colour_clauses, S, S) views, (B, W) context -> heatmap logits (B, 3, S, S), decoder
         features (3B, C, S, S), tokens (B, 3, T, W)."""
         b, s, t = views.shape[0], self.size, self.tokens_per_view
         c = self.enc0.net[0].out_channels
         film = self.film(context).repeat_interleave(3, dim=0)[:, :, None, None]  # per view
         scale0, shift0, scale1, shift1 = film.split([c, c, 2 * c, 2 * c], dim=1)
-        x0 = self.enc0(views.reshape(b * 3, 10, s, s)) * (1 + scale0) + shift0
+        x0 = self.enc0(views.reshape(b * 3, self.in_channels, s, s)) * (1 + scale0) + shift0
         x1 = self.enc1(F.max_pool2d(x0, 2)) * (1 + scale1) + shift1
         tokens = self.to_tokens(x1).flatten(2).transpose(1, 2).reshape(b, 3 * t, -1)
         tokens = (tokens + self.position_embedding + context[:, None, :]).reshape(b * 3, t, -1)
@@ -171,6 +186,23 @@ class RVTPolicy(KeyframePolicy):
             for word in instruction_words(text, config.vocabulary):
                 words[v, word] = 1.0
         self.register_buffer("instruction_bag", words)
+        # The words of each clause (padded with the id `vocabulary`), for the colour prototypes.
+        texts = config.descriptions[: config.num_variations]
+        clauses = [instruction_clauses(t)[: config.colour_clauses] for t in texts]
+        longest = max([len(w) for cs in clauses for w in cs], default=1)
+        ids = torch.full((max(config.num_variations, 1), config.colour_clauses, longest), config.vocabulary)
+        for v, cs in enumerate(clauses):
+            for i, clause in enumerate(cs):
+                ids[v, i, : len(clause)] = torch.tensor([token_bin(w, config.vocabulary) for w in clause])
+        self.register_buffer("clause_words", ids)
+        self.word_colour = nn.Embedding(config.vocabulary + 1, 3)
+        self.word_weight = nn.Embedding(config.vocabulary + 1, 1)
+        nn.init.constant_(self.word_colour.weight, 0.5)
+        nn.init.zeros_(self.word_weight.weight)
+        with torch.no_grad():  # colour names start at their colour and outweigh the other words
+            for name, rgb in COLOUR_NAMES.items():
+                self.word_colour.weight[token_bin(name, config.vocabulary)] = torch.tensor(rgb)
+                self.word_weight.weight[token_bin(name, config.vocabulary)] = 5.0
         self.instruction = nn.Linear(config.vocabulary, w)
         hand = 6 if config.hand_rotation else 0  # two columns of the hand's rotation matrix
         self.proprio1 = nn.Linear(3 + hand + config.max_key_actions, w)
@@ -231,9 +263,12 @@ class RVTPolicy(KeyframePolicy):
         variation = batch["variation"].long().clamp(0, self.instruction_bag.shape[0] - 1)
         instruction = self.instruction(self.instruction_bag[variation])
 
+        prototypes = self._colour_prototypes(variation)
+
         # Stage 1: the whole scene.
         context1 = instruction + self.proprio1(torch.cat([tcp, *hand, k], dim=-1))
-        logits1, _, _ = self.stage1(render_views(torch.cat([xyz, rgb], dim=-1), s), context1)
+        views1 = self._with_colour_match(render_views(torch.cat([xyz, rgb], dim=-1), s), prototypes)
+        logits1, _, _ = self.stage1(views1, context1)
         log_probs1 = view_log_probs(logits1)
         coarse, _ = decode_position(log_probs1, config.decode_window, config.decode_temperature)
         # Stage 2: zoomed around stage 1's point; in training around the target + noise (RVT-2).
@@ -245,7 +280,8 @@ class RVTPolicy(KeyframePolicy):
             centre = coarse
         xyz2 = (xyz - centre[:, None, :]) * zoom
         context2 = instruction + self.proprio2(torch.cat([(tcp - centre) * zoom, *hand, k], dim=-1))
-        logits2, y0, tokens = self.stage2(render_views(torch.cat([xyz2, rgb], dim=-1), s), context2)
+        views2 = self._with_colour_match(render_views(torch.cat([xyz2, rgb], dim=-1), s), prototypes)
+        logits2, y0, tokens = self.stage2(views2, context2)
         log_probs2 = view_log_probs(logits2)
         fine, _ = decode_position(log_probs2, config.decode_window, config.decode_temperature)
 
@@ -285,6 +321,29 @@ class RVTPolicy(KeyframePolicy):
                 "shift": shift,
             },
         )
+
+    def _colour_prototypes(self, variation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per sample and clause: the weighted RGB prototype of its words (B, C, 3), and whether
+        the clause exists (B, C)."""
+        ids = self.clause_words[variation]  # (B, C, L)
+        pad = ids == self.config.vocabulary
+        weights = self.word_weight(ids)[..., 0].masked_fill(pad, float("-inf"))
+        present = ~pad.all(dim=-1)
+        weights = torch.softmax(weights.masked_fill(~present[..., None], 0.0), dim=-1)
+        return (weights[..., None] * self.word_colour(ids)).sum(dim=-2), present
+
+    def _with_colour_match(self, views: torch.Tensor, prototypes: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        """Views (B, 3, 10, S, S) with one more channel per clause: exp(-|rgb - prototype|^2 /
+        2 sigma^2) on the pixels that hold a point, 0 elsewhere and for absent clauses."""
+        if not self.config.colour_clauses:
+            return views
+        colour, present = prototypes
+        rgb = views[:, :, 3:6]  # (B, 3, 3, S, S)
+        occupied = (views[:, :, 6:7] > -1.0).float()
+        distance = ((rgb[:, :, None] - colour[:, None, :, :, None, None]) ** 2).sum(dim=3)  # (B, 3, C, S, S)
+        match = torch.exp(-distance / (2 * self.config.colour_sigma**2)) * occupied
+        match = match * present[:, None, :, None, None].float()
+        return torch.cat([views, match], dim=2)
 
     def _augmented_target(self, action: torch.Tensor, yaw: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
         """The expert's target position in the (augmented) stage-1 cube."""
