@@ -3,15 +3,24 @@
 What it sees: the fused cloud of RLBench's four cameras (:mod:`eril.sim.point_cloud`; at most a
 quarter of its points on the table plane, so the objects get one point per 5 mm voxel), the
 TCP position, the hand's orientation and the key-action index (RVT-2's proprioception), and the
-instruction of the variation as a hashed bag of words (no pretrained language model can be
-downloaded here; words shared between instructions share embeddings). No object state.
+instruction of the variation as a hashed bag of words, each word also tagged with its clause's
+ordinal (no pretrained language model can be downloaded here; words shared between
+instructions share embeddings). No object state.
+
+Colour words are grounded in pixels, which a pretrained vision-language model would do and the
+heatmap loss alone did not learn (light_bulb_in alone, 18 epochs: the right one of two holders
+at k = 0 in 47 % of validation episodes, chance): every word has an RGB prototype and a weight,
+the colour names start at their sRGB (:data:`COLOUR_NAMES`) and outweigh the other words, and
+each view gets one channel per clause, how close each pixel's colour is to that clause's
+weighted prototype (87 % on the same episodes). The context (instruction, proprioception, k)
+also scales and shifts both encoder blocks' channels (FiLM).
 
 How (RVT-2, scaled to 2 cores):
 
 1. the cloud is mapped into the cube [-1, 1]^3 of the scene bounds and, in training, moved
    together with the target by a random SE(3) perturbation (yaw about z and a translation);
 2. stage 1 renders it into three virtual orthographic views (top, front, right;
-   :mod:`eril.policy.rvt.render`) with RVT's 10 channels, at 32 px (3 cm a pixel);
+   :mod:`eril.policy.rvt.render`) with RVT's 10 channels and the colour channels, at 32 px (3 cm a pixel);
 3. each view goes through a shared convolutional encoder down to (S/4)^2 tokens; the tokens
    are mixed by a transformer layer within each view, then one across all views (RVT's
    within-view then cross-view attention), with the instruction, proprioception and learned
