@@ -36,9 +36,10 @@ How (RVT-2, scaled to 2 cores):
    (validation rotation error 16.8 -> 8.7 deg; in stack_blocks every key action that keeps
    the yaw is within 10 deg). Near gimbal lock (side grasps) the x and z bumps fade out.
 
-The sizes (32 px, width 64, one layer each way per stage, 0.38 M parameters) are what 2 cores
-train: measured 37 samples/s on one thread of a loaded machine (a 128-wide model with two
-layers each way: 16 samples/s; 64 px, 3x3 convolution pairs: 6 samples/s).
+The sizes (32 px, width 64, one layer each way per stage; 0.64 M parameters, 0.26 M of them the
+4096-bin bag's embedding) are what 2 cores train: measured 37 samples/s on one thread of a
+loaded machine (a 128-wide model with two layers each way: 16 samples/s; 64 px, 3x3
+convolution pairs: 6 samples/s).
 
 Losses are RVT's: cross-entropy of each view's heatmap against a Gaussian target (sigma 1.5
 px; its entropy is a floor of the loss), cross-entropy of each rotation axis's bins, and binary
@@ -133,7 +134,7 @@ class _Stage(nn.Module):
     def __init__(self, config: RVTConfig):
         super().__init__()
         c, w, s = config.channels, config.width, config.image_size
-        self.size = s
+        self.size, self.channels = s, c
         self.tokens_per_view = (s // 4) ** 2
         self.in_channels = 10 + config.colour_clauses
         self.enc0 = _Block(self.in_channels, c)
@@ -162,7 +163,7 @@ class _Stage(nn.Module):
         """(B, 3, 10 + colour_clauses, S, S) views, (B, W) context -> heatmap logits (B, 3, S, S), decoder
         features (3B, C, S, S), tokens (B, 3, T, W)."""
         b, s, t = views.shape[0], self.size, self.tokens_per_view
-        c = self.enc0.net[0].out_channels
+        c = self.channels
         film = self.film(context).repeat_interleave(3, dim=0)[:, :, None, None]  # per view
         scale0, shift0, scale1, shift1 = film.split([c, c, 2 * c, 2 * c], dim=1)
         x0 = self.enc0(views.reshape(b * 3, self.in_channels, s, s)) * (1 + scale0) + shift0
