@@ -16,7 +16,7 @@ from eril.policy.data import attach_clouds, expert_rows, policy_batch
 from eril.policy.factory import make_policy
 from eril.policy.rvt.configuration_rvt import RVTConfig
 from eril.policy.rvt.modeling_rvt import COLOUR_NAMES, instruction_tokens, instruction_words, token_bin
-from eril.policy.rvt.render import decode_position, render_views, target_heatmaps, view_coordinates
+from eril.policy.rvt.render import decode_position, render_views, target_heatmaps, view_coordinates, zoom_maps
 from eril.policy.train import BCConfig, policy_config_for, train_policy
 from eril.predictor.train import PredictorConfig, task_rows, train_predictor
 from eril.tasks.registry import TASK_NAMES, make_task
@@ -63,6 +63,55 @@ def test_decoder_inverts_the_projection_and_is_differentiable():
     # Each world axis is seen by two views: u, v of the views name x, y, z twice.
     u, v, _ = view_coordinates(position)
     assert torch.allclose(u[:, 0], position[:, 0]) and torch.allclose(v[:, 1], -position[:, 2])
+
+
+def test_zoomed_maps_show_a_whole_view_point_where_the_zoomed_views_render_it():
+    # Stage 1's heatmaps seen through stage 2's zoom around c: a peak at the cube point p lands
+    # where the zoomed views render p, (p - c) * zoom, in every view (within half a stage-1
+    # pixel, the coarse map's own resolution, enlarged by the zoom).
+    size, zoom = 32, 4.0
+    point = torch.tensor([[0.31, -0.52, 0.18], [-0.6, 0.2, -0.4]])
+    centre = point + torch.tensor([[0.05, -0.08, 0.03], [-0.1, 0.0, 0.12]])
+    log_probs = torch.log(target_heatmaps(point, size, 3.0).clamp_min(1e-30))
+    zoomed = zoom_maps(log_probs, centre, zoom)
+    _, hard = decode_position(torch.log_softmax(zoomed.flatten(2), -1).reshape(zoomed.shape), 0, 1.0)
+    assert (hard - (point - centre) * zoom).abs().max() <= zoom / size + 1.0 / size
+    # Exactly, on a map linear in the image coordinates (bilinear sampling reproduces it): the
+    # zoomed pixel at u2 reads the whole view at u_centre + u2 / zoom.
+    lin = (torch.arange(size) + 0.5) * (2.0 / size) - 1.0
+    linear = (2.0 * lin[None, :] - 3.0 * lin[:, None]).expand(2, 3, size, size)  # 2u - 3v
+    u_c, v_c, _ = view_coordinates(centre)
+    expected = 2.0 * (u_c[..., None, None] + lin[None, None, None, :] / zoom) - 3.0 * (
+        v_c[..., None, None] + lin[None, None, :, None] / zoom
+    )
+    assert torch.allclose(zoom_maps(linear, centre, zoom), expected, atol=1e-5)
+
+
+def test_a_stage_2_that_knows_nothing_keeps_stage_1s_point():
+    # A free-space target leaves stage 2's zoomed views empty of clues: with its own heatmap
+    # logits at zero, the decoded point is stage 1's, within stage 1's resolution (the prior's
+    # peak is a stage-1 pixel's centre, the coarse point sub-pixel). Without the prior it would
+    # be the uniform heatmaps' first voxel, a corner of the zoomed cube, 12 cm away.
+    torch.manual_seed(0)
+    config = RVTConfig(task=TASK, num_variations=1, descriptions=["push the red button"], point_cloud_points=64)
+    policy = make_policy(config).eval()
+    with torch.no_grad():
+        policy.stage2.heatmap.weight.zero_()
+        policy.stage2.heatmap.bias.zero_()
+    cloud = torch.rand(2, 64, 6)
+    cloud[..., :3] = policy.from_cube(cloud[..., :3] * 1.6 - 0.8)
+    batch = {
+        "point_cloud": cloud,
+        "robot_state": torch.zeros(2, 21),
+        "k": torch.zeros(2, dtype=torch.long),
+        "variation": torch.zeros(2, dtype=torch.long),
+    }
+    batch["robot_state"][:, 20] = 1.0  # the hand's quaternion, xyzw
+    with torch.no_grad():
+        out = policy(batch)
+    coarse = policy.from_cube(out.extras["centre"])
+    stage1_voxel_m = 2.0 / config.image_size * float(policy.scene_half)
+    assert (out.position - coarse).abs().max() <= 0.5 * stage1_voxel_m + stage1_voxel_m / config.zoom
 
 
 def test_euler_angles_to_quaternion_follow_scipy():

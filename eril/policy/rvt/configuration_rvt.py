@@ -42,6 +42,12 @@ class RVTConfig(PolicyConfig):
     # point (in training around the target, moved by up to stage2_noise_m: teacher forcing).
     zoom: float = 4.0
     stage2_noise_m: float = 0.05
+    # Stage 2's heatmaps are logits added to stage 1's log-probabilities seen through the zoom
+    # (times a learned weight, from 1): stage 2 corrects stage 1's belief rather than replacing
+    # it. A target in free space (above a cup, a tool's grasp 30 cm from its tip) has nothing
+    # in the zoomed views to place it by; alone, stage 2 then guessed from the hand and made
+    # stage 1's point worse (validation, 12 tasks: median 1.0-1.8 cm -> 2.1-4.1 cm there).
+    stage1_prior: bool = True
     within_view_layers: int = 1
     cross_view_layers: int = 1
     heads: int = 4

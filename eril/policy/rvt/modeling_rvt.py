@@ -28,13 +28,16 @@ How (RVT-2, scaled to 2 cores):
    back to one translation heatmap per view (RVT-2's learned upsampling, convolutional here);
 4. stage 2 (RVT-2's coarse-to-fine) re-renders the cloud zoomed 4x around stage 1's point
    (8 mm a pixel; in training around the target moved by up to 5 cm, RVT-2's teacher forcing)
-   and predicts the heatmaps again, and from its features the rotation (3 x 72 Euler bins,
-   scipy "xyz", 5 deg), gripper and collision logits: each view's features pooled under its own
-   heatmap (the features where the action is) and its max-pooled tokens. The rotation logits
-   also get a von Mises bump at the hand's current Euler angles, scaled by a learned gate per
-   axis: the demos keep the hand's yaw on the way down and up, which a gate says in one number
-   (validation rotation error 16.8 -> 8.7 deg; in stack_blocks every key action that keeps
-   the yaw is within 10 deg). Near gimbal lock (side grasps) the x and z bumps fade out.
+   and predicts the heatmaps again, as corrections to stage 1's log-probabilities seen through
+   the zoom (with a learned weight: a target in free space has nothing in the zoomed views to
+   place it by, and stage 2 alone then made stage 1's point worse), and from its features the
+   rotation (3 x 72 Euler bins, scipy "xyz", 5 deg), gripper and collision logits: each view's
+   features pooled under its own heatmap (the features where the action is) and its max-pooled
+   tokens. The rotation logits also get a von Mises bump at the hand's current Euler angles,
+   scaled by a learned gate per axis: the demos keep the hand's yaw on the way down and up,
+   which a gate says in one number (validation rotation error 16.8 -> 8.7 deg; in stack_blocks
+   every key action that keeps the yaw is within 10 deg). Near gimbal lock (side grasps) the x
+   and z bumps fade out.
 
 The sizes (32 px, width 64, one layer each way per stage; 0.64 M parameters, 0.26 M of them the
 4096-bin bag's embedding) are what 2 cores train: measured 37 samples/s on one thread of a
@@ -74,6 +77,7 @@ from eril.policy.rvt.render import (
     render_views,
     target_heatmaps,
     view_log_probs,
+    zoom_maps,
 )
 
 # What a pretrained vision-language model would bring for colours, which we cannot download: the
@@ -219,6 +223,8 @@ class RVTPolicy(KeyframePolicy):
         self.proprio2 = nn.Linear(3 + hand + config.max_key_actions, w)
         self.stage1 = _Stage(config)
         self.stage2 = _Stage(config)
+        if config.stage1_prior:  # how much stage 2 trusts stage 1 (learned, from a product of the two)
+            self.stage1_prior_weight = nn.Parameter(torch.ones(1))
         pooled = 3 * (c + w) + hand  # per view: heatmap-pooled decoder features + max-pooled tokens
         gates = 3 if config.hand_rotation else 0  # per Euler axis: how much to keep the hand's angle
         self.action_head = nn.Sequential(
@@ -292,6 +298,8 @@ class RVTPolicy(KeyframePolicy):
         context2 = instruction + self.proprio2(torch.cat([(tcp - centre) * zoom, *hand, k], dim=-1))
         views2 = self._with_colour_match(render_views(torch.cat([xyz2, rgb], dim=-1), s), prototypes)
         logits2, y0, tokens = self.stage2(views2, context2)
+        if config.stage1_prior:  # stage 1's belief as the prior (detached: stage 1 learns from its own loss)
+            logits2 = logits2 + self.stage1_prior_weight * zoom_maps(log_probs1.detach(), centre, zoom)
         log_probs2 = view_log_probs(logits2)
         fine, _ = decode_position(log_probs2, config.decode_window, config.decode_temperature)
 

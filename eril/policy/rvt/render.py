@@ -17,6 +17,7 @@ Each world axis is seen by two views, which is how a 3-D point is decoded from t
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 VIEWS = ("top", "front", "right")
 RENDER_CHANNELS = 10  # xyz, RGB, depth, then the view index, row and column (RVT's 10)
@@ -87,6 +88,26 @@ def view_log_probs(logits: torch.Tensor) -> torch.Tensor:
     """(B, 3, S, S) heatmap logits -> per-view log-softmax over pixels."""
     batch, views, size, _ = logits.shape
     return torch.log_softmax(logits.reshape(batch, views, -1), dim=-1).reshape(batch, views, size, size)
+
+
+def zoom_maps(maps: torch.Tensor, centre: torch.Tensor, zoom: float) -> torch.Tensor:
+    """(B, 3, S, S) per-view maps of the whole cube -> the same maps as the views zoomed by
+    ``zoom`` around the cube point ``centre`` (B, 3) see them, bilinear at each pixel's centre
+    (edge values beyond the cube).
+
+    A zoomed view renders (xyz - centre) * zoom, and the views' coordinates are linear in xyz,
+    so its image coordinate u2 is the whole view's u_centre + u2 / zoom.
+    """
+    batch, views, size, _ = maps.shape
+    u_centre, v_centre, _ = view_coordinates(centre)  # (B, 3) each
+    pixel_centres = (torch.arange(size, dtype=maps.dtype, device=maps.device) + 0.5) * (2.0 / size) - 1.0
+    u = u_centre[..., None, None] + pixel_centres[None, None, None, :] / zoom  # (B, 3, 1, S): columns
+    v = v_centre[..., None, None] + pixel_centres[None, None, :, None] / zoom  # (B, 3, S, 1): rows
+    grid = torch.stack(torch.broadcast_tensors(u, v), dim=-1).reshape(batch * views, size, size, 2)
+    sampled = F.grid_sample(
+        maps.reshape(batch * views, 1, size, size), grid, mode="bilinear", padding_mode="border", align_corners=False
+    )
+    return sampled.reshape(batch, views, size, size)
 
 
 def axis_maps(log_probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
