@@ -12,7 +12,9 @@ Measured on the idle 2-core machine (close_jar, batch 32): 60.5 training samples
 thread, 61.3 on two; fine-tuning step 0.53 s without and 0.54 s with the energy term (1.03x);
 network 11.6 ms and cameras + fusion 53 ms per key action. 2026-12-18, the model reading the
 hand's orientation, idle machine: 52.8 samples/s on one thread, steps 0.606 and 0.617 s
-(1.02x), network 14.6 ms, cameras + fusion 69.6 ms.
+(1.02x), network 14.6 ms, cameras + fusion 69.6 ms. With the colour channels and stage 2 on
+stage 1's belief (0.65 M parameters, idle machine, 2026-12-18 night): 51.5 samples/s, steps
+0.622 and 0.631 s (1.015x), network 16.3 ms, cameras + fusion 58.0 ms.
 """
 
 from __future__ import annotations

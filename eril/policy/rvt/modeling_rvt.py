@@ -39,7 +39,7 @@ How (RVT-2, scaled to 2 cores):
    every key action that keeps the yaw is within 10 deg). Near gimbal lock (side grasps) the x
    and z bumps fade out.
 
-The sizes (32 px, width 64, one layer each way per stage; 0.64 M parameters, 0.26 M of them the
+The sizes (32 px, width 64, one layer each way per stage; 0.65 M parameters, 0.26 M of them the
 4096-bin bag's embedding) are what 2 cores train: measured 37 samples/s on one thread of a
 loaded machine (a 128-wide model with two layers each way: 16 samples/s; 64 px, 3x3
 convolution pairs: 6 samples/s).
