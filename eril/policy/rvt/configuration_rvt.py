@@ -45,7 +45,7 @@ class RVTConfig(PolicyConfig):
     # Stage 2's heatmaps are logits added to stage 1's log-probabilities seen through the zoom
     # (times a learned weight, from 1): stage 2 corrects stage 1's belief rather than replacing
     # it. A target in free space (above a cup, a tool's grasp 30 cm from its tip) has nothing
-    # in the zoomed views to place it by; alone, stage 2 then guessed from the hand and made
+    # in the zoomed views to place it by; alone, stage 2 then guessed, and made
     # stage 1's point worse (validation, 12 tasks: median 0.7-2.3 cm -> 1.7-4.1 cm there).
     stage1_prior: bool = True
     within_view_layers: int = 1
