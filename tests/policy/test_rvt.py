@@ -204,6 +204,9 @@ def _prior_only(policy):
         last.bias[: 3 * nbins] = 0.0
         last.weight[-3:] = 0.0
         last.bias[-3:] = 1.0
+        for layer in policy.rotation_chain.out:
+            layer.weight.zero_()
+            layer.bias.zero_()
     return policy
 
 

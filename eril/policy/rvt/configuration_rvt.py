@@ -63,6 +63,9 @@ class RVTConfig(PolicyConfig):
     colour_clauses: int = 3
     colour_sigma: float = 0.15
     rotation_bins: int = 72  # per Euler angle: 5 deg, as RVT
+    # y's bins scored given x's, z's given both (autoregressive), not RVT's independent argmaxes:
+    # place_wine's two side grasps (y = +90 or -90 deg) mixed into an unreachable hand.
+    rotation_chain: bool = True
     # The hand's own orientation as proprioception (RVT-2 reads the gripper pose too). The demos
     # choose a block's or a shape's grasp yaw among its symmetric ones as the one nearest the
     # hand's, and keep the hand's yaw on the way down and up: without it those targets are

@@ -37,7 +37,8 @@ How (RVT-2, scaled to 2 cores):
    scaled by a learned gate per axis: the demos keep the hand's yaw on the way down and up,
    which a gate says in one number (validation rotation error 16.8 -> 8.7 deg; in stack_blocks
    every key action that keeps the yaw is within 10 deg). Near gimbal lock (side grasps) the x
-   and z bumps fade out.
+   and z bumps fade out. The bins are decoded as a chain (y given x, z given both;
+   :mod:`eril.policy.rvt.rotation`), so that two ways the demos hold a hand do not mix.
 
 The sizes (32 px, width 64, one layer each way per stage; 0.65 M parameters, 0.26 M of them the
 4096-bin bag's embedding) are what 2 cores train: measured 37 samples/s on one thread of a
@@ -61,12 +62,9 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-import warnings
 
-import numpy as np
 import torch
 import torch.nn.functional as F
-from scipy.spatial.transform import Rotation
 from torch import nn
 
 from eril.geometry import axis_quat, euler_xyz_to_quat, matrix_to_euler_xyz, quat_multiply, quat_xyzw_to_matrix
@@ -79,6 +77,7 @@ from eril.policy.rvt.render import (
     view_log_probs,
     zoom_maps,
 )
+from eril.policy.rvt.rotation import RotationChain, euler_bins
 
 # What a pretrained vision-language model would bring for colours, which we cannot download: the
 # sRGB of common colour names (the web colours, and the colour wheel's tertiary hues for azure,
@@ -234,6 +233,8 @@ class RVTPolicy(KeyframePolicy):
             last = self.action_head[-1]
             nn.init.zeros_(last.weight[-gates:])
             nn.init.zeros_(last.bias[-gates:])
+        if config.rotation_chain:  # y's bins given x's, z's given both (see the rotation module)
+            self.rotation_chain = RotationChain(2 * w, w, config.rotation_bins)
 
     # ------------------------------------------------------------------ geometry
     def to_cube(self, xyz: torch.Tensor) -> torch.Tensor:
@@ -307,7 +308,8 @@ class RVTPolicy(KeyframePolicy):
         probs = log_probs2.exp().reshape(b * 3, 1, s * s)
         at_action = (probs * y0.flatten(2)).sum(-1).reshape(b, -1)
         features = torch.cat([at_action, tokens.amax(dim=2).reshape(b, -1), *hand], dim=-1)
-        head = self.action_head(features)
+        hidden = self.action_head[1](self.action_head[0](features))
+        head = self.action_head[2](hidden)
         nbins = config.rotation_bins
         rotation_logits = head[:, : 3 * nbins].reshape(b, 3, nbins)
         if config.hand_rotation:
@@ -319,6 +321,12 @@ class RVTPolicy(KeyframePolicy):
             fade = torch.cos(hand_angles[:, 1]) ** 2
             gates = head[:, 3 * nbins + 2 :] * torch.stack([fade, torch.ones_like(fade), fade], dim=-1)
             rotation_logits = rotation_logits + gates[..., None] * config.keep_angle_kappa * bump
+        if config.rotation_chain:
+            # Teacher forcing in training: condition on the expert's bins (in the augmented frame).
+            given = None
+            if self.training and "action" in batch:
+                given = euler_bins(quat_multiply(axis_quat(yaw, 2), batch["action"][:, 3:7].float()), nbins)
+            rotation_logits = self.rotation_chain(hidden, rotation_logits, given)
 
         # Back from the augmented cube to the world: undo the shift, then the yaw.
         position = self.from_cube(self._rotate_z(centre + fine / zoom - shift, -yaw))
@@ -407,15 +415,8 @@ class RVTPolicy(KeyframePolicy):
             heat = target_heatmaps(cube, config.image_size, config.heatmap_sigma_px)
             translation = translation - (heat * log_probs).sum(dim=(-2, -1)).mean()
         # Rotation bins of the target in the augmented frame.
-        quat = quat_multiply(axis_quat(yaw, 2), target[:, 3:7] / target[:, 3:7].norm(dim=-1, keepdim=True))
-        with warnings.catch_warnings():
-            # Side grasps (pitch +-90 deg) are Euler's gimbal lock: scipy sets the third angle to 0,
-            # one consistent choice for the same orientation, as RVT-2's bins make it too.
-            warnings.simplefilter("ignore", UserWarning)
-            angles = Rotation.from_quat(quat.detach().cpu().numpy().astype(np.float64)).as_euler("xyz")
         n = config.rotation_bins
-        bins = np.floor((angles + math.pi) / (2 * math.pi) * n).astype(np.int64) % n
-        bins = torch.as_tensor(bins, device=target.device)
+        bins = euler_bins(quat_multiply(axis_quat(yaw, 2), target[:, 3:7]), n)
         rotation = F.cross_entropy(extras["rotation_logits"].reshape(-1, n), bins.reshape(-1)) * 3
         gripper = F.binary_cross_entropy_with_logits(output.gripper_logit, target[:, 7])
         collision = F.binary_cross_entropy_with_logits(output.collision_logit, target[:, 8])
