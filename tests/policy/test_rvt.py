@@ -239,6 +239,29 @@ def test_the_keep_angle_prior_leaves_x_and_z_alone_at_gimbal_lock(trained):
     assert spread[:, 1].min() > policy.config.keep_angle_kappa
 
 
+def test_the_rotation_chain_conditions_on_the_experts_bins_in_training_only(trained):
+    # Teacher forcing: in training the later axes' logits are scored given the expert's earlier
+    # bins; in evaluation (rollouts, validation) the expert's action must not reach the decoding.
+    _, rows, policy, _ = trained
+    policy = copy.deepcopy(policy)
+    batch = policy_batch(expert_rows(rows), policy.config)
+    turned = {**batch, "action": batch["action"].clone()}
+    other = Rotation.from_euler("xyz", [[2.0, 1.0, -2.5]]).as_quat()
+    turned["action"][:, 3:7] = torch.tensor(other, dtype=torch.float32)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        policy.eval()
+        eval_logits = [policy(b).extras["rotation_logits"] for b in (batch, turned)]
+        policy.train()
+        train_logits = []
+        for b in (batch, turned):
+            torch.manual_seed(1)  # the same augmentation for both
+            train_logits.append(policy(b).extras["rotation_logits"])
+    assert torch.equal(eval_logits[0], eval_logits[1])
+    assert torch.equal(train_logits[0][:, 0], train_logits[1][:, 0])  # x is scored before any bin is given
+    assert not torch.allclose(train_logits[0][:, 1:], train_logits[1][:, 1:])
+
+
 def test_energy_gradient_reaches_the_pixels_network(trained):
     frame, rows, policy, _ = trained
     predictor = train_predictor(
