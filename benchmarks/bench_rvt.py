@@ -14,7 +14,10 @@ network 11.6 ms and cameras + fusion 53 ms per key action. 2026-12-18, the model
 hand's orientation, idle machine: 52.8 samples/s on one thread, steps 0.606 and 0.617 s
 (1.02x), network 14.6 ms, cameras + fusion 69.6 ms. With the colour channels and stage 2 on
 stage 1's belief (0.65 M parameters, idle machine, 2026-12-18 night): 51.5 samples/s, steps
-0.622 and 0.631 s (1.015x), network 16.3 ms, cameras + fusion 58.0 ms.
+0.622 and 0.631 s (1.015x), network 16.3 ms, cameras + fusion 58.0 ms. With the rotation chain
+(0.69 M parameters; 2026-12-19, an idle but slower host): 47.5 samples/s, steps 0.674 without
+and 0.658 s with the energy term (0.98x: within the noise of one run), network 18.1 ms,
+cameras + fusion 75.0 ms.
 """
 
 from __future__ import annotations
