@@ -248,7 +248,6 @@ def test_the_rotation_chain_conditions_on_the_experts_bins_in_training_only(trai
     turned = {**batch, "action": batch["action"].clone()}
     other = Rotation.from_euler("xyz", [[2.0, 1.0, -2.5]]).as_quat()
     turned["action"][:, 3:7] = torch.tensor(other, dtype=torch.float32)
-    torch.manual_seed(0)
     with torch.no_grad():
         policy.eval()
         eval_logits = [policy(b).extras["rotation_logits"] for b in (batch, turned)]

@@ -321,12 +321,13 @@ class RVTPolicy(KeyframePolicy):
             fade = torch.cos(hand_angles[:, 1]) ** 2
             gates = head[:, 3 * nbins + 2 :] * torch.stack([fade, torch.ones_like(fade), fade], dim=-1)
             rotation_logits = rotation_logits + gates[..., None] * config.keep_angle_kappa * bump
+        # The expert's bins in the augmented frame: the loss's targets, and in training what the
+        # chain conditions on (teacher forcing).
+        target_bins = None
+        if "action" in batch:
+            target_bins = euler_bins(quat_multiply(axis_quat(yaw, 2), batch["action"][:, 3:7].float()), nbins)
         if config.rotation_chain:
-            # Teacher forcing in training: condition on the expert's bins (in the augmented frame).
-            given = None
-            if self.training and "action" in batch:
-                given = euler_bins(quat_multiply(axis_quat(yaw, 2), batch["action"][:, 3:7].float()), nbins)
-            rotation_logits = self.rotation_chain(hidden, rotation_logits, given)
+            rotation_logits = self.rotation_chain(hidden, rotation_logits, target_bins if self.training else None)
 
         # Back from the augmented cube to the world: undo the shift, then the yaw.
         position = self.from_cube(self._rotate_z(centre + fine / zoom - shift, -yaw))
@@ -343,6 +344,7 @@ class RVTPolicy(KeyframePolicy):
                 "log_probs2": log_probs2,
                 "centre": centre,
                 "rotation_logits": rotation_logits,
+                "rotation_bins": target_bins,
                 "yaw": yaw,
                 "shift": shift,
             },
@@ -414,10 +416,8 @@ class RVTPolicy(KeyframePolicy):
         ):
             heat = target_heatmaps(cube, config.image_size, config.heatmap_sigma_px)
             translation = translation - (heat * log_probs).sum(dim=(-2, -1)).mean()
-        # Rotation bins of the target in the augmented frame.
         n = config.rotation_bins
-        bins = euler_bins(quat_multiply(axis_quat(yaw, 2), target[:, 3:7]), n)
-        rotation = F.cross_entropy(extras["rotation_logits"].reshape(-1, n), bins.reshape(-1)) * 3
+        rotation = F.cross_entropy(extras["rotation_logits"].reshape(-1, n), extras["rotation_bins"].reshape(-1)) * 3
         gripper = F.binary_cross_entropy_with_logits(output.gripper_logit, target[:, 7])
         collision = F.binary_cross_entropy_with_logits(output.collision_logit, target[:, 8])
         loss = translation + rotation + gripper + collision

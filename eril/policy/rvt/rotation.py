@@ -44,7 +44,6 @@ class RotationChain(nn.Module):
 
     def __init__(self, hidden: int, width: int, bins: int):
         super().__init__()
-        self.bins = bins
         self.embed = nn.ModuleList([nn.Embedding(bins, width) for _ in range(2)])  # of x's, of y's bin
         self.project = nn.ModuleList([nn.Linear(hidden, width) for _ in range(2)])
         self.out = nn.ModuleList([nn.Linear(width, bins) for _ in range(2)])  # onto y's, z's bins
@@ -58,7 +57,7 @@ class RotationChain(nn.Module):
         condition = 0.0
         for i in range(2):  # y given x; z given x and y
             condition = condition + self.embed[i](chosen[i])
-            term = self.out[i](torch.nn.functional.gelu(self.project[i](hidden) + condition))
+            term = self.out[i](nn.functional.gelu(self.project[i](hidden) + condition))
             axes.append(logits[:, i + 1] + term)
             chosen.append(given[:, i + 1] if given is not None else axes[-1].argmax(-1))
         return torch.stack(axes, dim=1)
