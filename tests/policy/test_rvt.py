@@ -224,14 +224,15 @@ def test_the_keep_angle_prior_decodes_to_the_hands_orientation(trained):
     assert torch.rad2deg(2 * torch.acos(dot)).max() < 5.0
 
 
-def test_the_keep_angle_prior_leaves_x_and_z_alone_at_gimbal_lock(trained):
-    # A side grasp (pitch 90 deg) splits its x and z angles arbitrarily: the prior must not pull
-    # either axis there, while it still pulls the pitch.
+def test_the_keep_angle_prior_leaves_x_and_z_alone_at_the_bins_gimbal_lock(trained):
+    # A hand whose bins' frame (the hand times C) is at pitch 90 deg splits its x and z angles
+    # arbitrarily: the prior must not pull either axis there, while it still pulls the pitch.
     _, rows, policy, _ = trained
     policy = _prior_only(policy).eval()
     batch = policy_batch(expert_rows(rows), policy.config)
-    side = Rotation.from_euler("xyz", [[0.7, np.pi / 2, -0.4]] * len(rows))
-    batch["robot_state"][:, 17:21] = torch.tensor(side.as_quat(), dtype=torch.float32)
+    offset = Rotation.from_quat(policy.rotation_offset.numpy())
+    locked = Rotation.from_euler("xyz", [[0.7, np.pi / 2, -0.4]] * len(rows)) * offset.inv()
+    batch["robot_state"][:, 17:21] = torch.tensor(locked.as_quat(), dtype=torch.float32)
     with torch.no_grad():
         logits = policy(batch).extras["rotation_logits"]
     spread = logits.amax(-1) - logits.amin(-1)  # (B, 3): 0 where an axis has no prior

@@ -4,7 +4,8 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from eril.policy.rvt.rotation import RotationChain, euler_bins
+from eril.policy.rvt.configuration_rvt import RVTConfig
+from eril.policy.rvt.rotation import RotationChain, euler_bins, frame_offset
 
 BINS = 72
 
@@ -14,6 +15,26 @@ def test_euler_bins_are_scipys_xyz_angles_binned():
     quat = torch.tensor(Rotation.from_euler("xyz", angles).as_quat(), dtype=torch.float32)
     expected = np.floor((angles + np.pi) / (2 * np.pi) * BINS).astype(int) % BINS
     assert euler_bins(quat, BINS).tolist() == expected.tolist()
+
+
+def test_the_frame_offset_takes_the_hands_x_axis_to_the_given_direction():
+    for direction in ([1, 0, 0], [-1, 0, 0], [0, 1, 0], [1, 1, 1], [0.2, -3.0, 0.5]):
+        offset = Rotation.from_quat(frame_offset(direction).numpy())
+        expected = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+        assert np.allclose(offset.apply([1.0, 0.0, 0.0]), expected, atol=1e-6)
+
+
+def test_the_default_frame_keeps_top_and_side_grasps_away_from_gimbal_lock():
+    # Top-down grasps hold the hand's z axis down; side grasps (place_wine) its x axis up or
+    # down, RVT's frame's lock (pitch +-90 deg). In the bins' frame (hand times C) every one of
+    # them, at any yaw, keeps its pitch at least 30 deg from the lock.
+    offset = Rotation.from_quat(frame_offset(RVTConfig().rotation_frame_x).numpy())
+    down = Rotation.from_euler("x", np.pi)
+    side = Rotation.from_euler("y", [[np.pi / 2], [-np.pi / 2]])  # the hand's x axis to -z, +z
+    for yaw in np.radians([-135, -45, 0, 30, 90, 180]):
+        for grasp in (down, side[0], side[1], side[0] * Rotation.from_euler("x", np.pi / 2)):
+            hand = Rotation.from_euler("z", yaw) * grasp
+            assert abs(np.degrees((hand * offset).as_euler("xyz")[1])) < 60.0
 
 
 def test_an_untrained_chain_is_independent_bins():

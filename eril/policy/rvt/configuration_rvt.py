@@ -66,6 +66,10 @@ class RVTConfig(PolicyConfig):
     # y's bins scored given x's, z's given both (autoregressive), not RVT's independent argmaxes:
     # place_wine's two side grasps (y = +90 or -90 deg) mixed into an unreachable hand.
     rotation_chain: bool = True
+    # The bins are Euler angles of the hand times a constant turn C whose x axis is this
+    # direction of the hand's frame (eril.policy.rvt.rotation.frame_offset): "xyz" locks where
+    # that axis is vertical. [1, 0, 0] is RVT's frame, locked in every side grasp.
+    rotation_frame_x: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
     # The hand's own orientation as proprioception (RVT-2 reads the gripper pose too). The demos
     # choose a block's or a shape's grasp yaw among its symmetric ones as the one nearest the
     # hand's, and keep the hand's yaw on the way down and up: without it those targets are
@@ -98,5 +102,7 @@ class RVTConfig(PolicyConfig):
             raise PolicyConfigError("colour_clauses must be at least 0 and colour_sigma positive")
         if self.width % self.heads:
             raise PolicyConfigError(f"width {self.width} must be divisible by heads {self.heads}")
+        if len(self.rotation_frame_x) != 3 or not any(self.rotation_frame_x):
+            raise PolicyConfigError(f"rotation_frame_x: 3 numbers not all 0, got {self.rotation_frame_x}")
         if len(self.scene_low) != 3 or len(self.scene_high) != 3:
             raise PolicyConfigError("scene_low and scene_high are 3 numbers each (m)")

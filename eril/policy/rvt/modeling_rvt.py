@@ -77,7 +77,7 @@ from eril.policy.rvt.render import (
     view_log_probs,
     zoom_maps,
 )
-from eril.policy.rvt.rotation import RotationChain, euler_bins
+from eril.policy.rvt.rotation import RotationChain, euler_bins, frame_offset
 
 # What a pretrained vision-language model would bring for colours, which we cannot download: the
 # sRGB of common colour names (the web colours, and the colour wheel's tertiary hues for azure,
@@ -194,6 +194,8 @@ class RVTPolicy(KeyframePolicy):
         low, high = torch.tensor(config.scene_low), torch.tensor(config.scene_high)
         self.register_buffer("scene_centre", (low + high) / 2)
         self.register_buffer("scene_half", ((high - low) / 2).max().reshape(1))  # m per cube unit
+        # The bins' frame: the hand times C (eril.policy.rvt.rotation), away from gimbal lock.
+        self.register_buffer("rotation_offset", frame_offset(config.rotation_frame_x), persistent=False)
         words = torch.zeros(max(config.num_variations, 1), config.vocabulary)
         for v, text in enumerate(config.descriptions[: config.num_variations]):
             for word in instruction_words(text, config.vocabulary):
@@ -314,10 +316,11 @@ class RVTPolicy(KeyframePolicy):
         rotation_logits = head[:, : 3 * nbins].reshape(b, 3, nbins)
         if config.hand_rotation:
             # log of a von Mises bump at the hand's angles (0 there), times a learned gate per axis
-            hand_angles = matrix_to_euler_xyz(hand_matrix)  # (B, 3)
+            hand_angles = matrix_to_euler_xyz(quat_xyzw_to_matrix(self._to_bin_frame(hand_quat)))  # (B, 3)
             bump = torch.cos(self._bin_centres() - hand_angles[..., None]) - 1.0  # (B, 3, bins)
-            # Near gimbal lock (pitch +-90 deg: side grasps) the hand's x and z angles are split
-            # arbitrarily and swing with tiny turns: fade their bumps out there (cos^2 pitch).
+            # Near gimbal lock (pitch +-90 deg; with the frame's offset no demo goes there) the x
+            # and z angles are split arbitrarily and swing with tiny turns: fade their bumps out
+            # there (cos^2 pitch).
             fade = torch.cos(hand_angles[:, 1]) ** 2
             gates = head[:, 3 * nbins + 2 :] * torch.stack([fade, torch.ones_like(fade), fade], dim=-1)
             rotation_logits = rotation_logits + gates[..., None] * config.keep_angle_kappa * bump
@@ -325,14 +328,14 @@ class RVTPolicy(KeyframePolicy):
         # chain conditions on (teacher forcing).
         target_bins = None
         if "action" in batch:
-            target_bins = euler_bins(quat_multiply(axis_quat(yaw, 2), batch["action"][:, 3:7].float()), nbins)
+            target = quat_multiply(axis_quat(yaw, 2), batch["action"][:, 3:7].float())
+            target_bins = euler_bins(self._to_bin_frame(target), nbins)
         if config.rotation_chain:
             rotation_logits = self.rotation_chain(hidden, rotation_logits, target_bins if self.training else None)
 
         # Back from the augmented cube to the world: undo the shift, then the yaw.
         position = self.from_cube(self._rotate_z(centre + fine / zoom - shift, -yaw))
-        quaternion = euler_xyz_to_quat(self._circular_angles(rotation_logits))
-        quaternion = quat_multiply(axis_quat(-yaw, 2), quaternion)
+        quaternion = self._from_bin_frame(self._circular_angles(rotation_logits), yaw)
         return PolicyOutput(
             position=position,
             quaternion=quaternion,
@@ -377,6 +380,17 @@ class RVTPolicy(KeyframePolicy):
         """The expert's target position in the (augmented) stage-1 cube."""
         return self._rotate_z(self.to_cube(action[:, :3].float()), yaw) + shift
 
+    def _to_bin_frame(self, quaternion: torch.Tensor) -> torch.Tensor:
+        """A hand's xyzw quaternion (B, 4), in the augmented frame, as the bins' frame's: q C."""
+        return quat_multiply(quaternion, self.rotation_offset.expand_as(quaternion))
+
+    def _from_bin_frame(self, angles: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+        """The bins' Euler angles (B, 3) [rad] -> the hand's xyzw quaternion in the world: undo C,
+        then the augmentation's yaw."""
+        offset = self.rotation_offset.expand(angles.shape[0], 4)
+        inverse = torch.cat([-offset[:, :3], offset[:, 3:]], dim=-1)
+        return quat_multiply(axis_quat(-yaw, 2), quat_multiply(euler_xyz_to_quat(angles), inverse))
+
     def _bin_centres(self) -> torch.Tensor:
         n = self.config.rotation_bins
         return (torch.arange(n, device=self.scene_centre.device) + 0.5) * (2 * math.pi / n) - math.pi
@@ -399,8 +413,7 @@ class RVTPolicy(KeyframePolicy):
         cube = extras["centre"] + voxel / self.config.zoom
         position = self.from_cube(self._rotate_z(cube - extras["shift"], -extras["yaw"]))
         angles = self._bin_centres()[extras["rotation_logits"].argmax(-1)]
-        quaternion = quat_multiply(axis_quat(-extras["yaw"], 2), euler_xyz_to_quat(angles))
-        return position, quaternion
+        return position, self._from_bin_frame(angles, extras["yaw"])
 
     # ------------------------------------------------------------------ loss
     def imitation_loss(self, output: PolicyOutput, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:

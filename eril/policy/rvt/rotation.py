@@ -9,6 +9,14 @@ holds (the hand turned to face the robot: 11 of 100 evaluation episodes ended on
 unreachable pose). Here each later axis's logits get a term from the bins chosen before it (the
 expert's in training, teacher forcing; the argmax in rollouts), so they score a joint
 orientation, as an autoregressive policy does, for the cost of two small MLPs.
+
+The bins are Euler angles of the hand turned by a constant offset C (:func:`frame_offset`), not
+of the hand itself: scipy "xyz" locks where the frame's x axis is vertical, and the hand's own x
+axis is vertical in every side grasp (place_wine), where the x and z angles are then split
+arbitrarily (scipy puts the yaw in x) and swing with tiny turns, so that neither the bins nor the
+keep-angle prior can hold the grasp's yaw. C's x axis is a hand direction that no demo holds
+vertical. C multiplies on the right (in the hand's frame), so a turn of the world about z still
+moves z's angle alone: a grasp's yaw and the augmentation's stay one bin axis.
 """
 
 from __future__ import annotations
@@ -20,6 +28,22 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 from torch import nn
+
+
+def frame_offset(x_axis: list[float] | tuple[float, ...]) -> torch.Tensor:
+    """The xyzw quaternion of the shortest rotation C taking the hand's x axis to ``x_axis`` (a
+    direction in the hand's frame, any norm): the bins' frame is the hand's times C."""
+    v = torch.as_tensor(x_axis, dtype=torch.float64)
+    if v.shape != (3,) or not torch.isfinite(v).all() or v.norm() < 1e-9:
+        raise ValueError(f"the rotation frame's x axis must be 3 finite numbers, not all 0; got {list(x_axis)}")
+    v = v / v.norm()
+    axis = torch.linalg.cross(torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), v)
+    if axis.norm() < 1e-9:  # x itself, or -x: half a turn about z
+        axis = torch.tensor([0.0, 0.0, 1.0 if v[0] < 0 else 0.0], dtype=torch.float64)
+    else:
+        axis = axis / axis.norm()
+    angle = torch.atan2(torch.linalg.cross(torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), v).norm(), v[0])
+    return torch.cat([axis * torch.sin(angle / 2), torch.cos(angle / 2).reshape(1)]).float()
 
 
 def euler_bins(quaternion: torch.Tensor, bins: int) -> torch.Tensor:
