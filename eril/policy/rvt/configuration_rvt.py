@@ -68,8 +68,10 @@ class RVTConfig(PolicyConfig):
     rotation_chain: bool = True
     # The bins are Euler angles of the hand times a constant turn C whose x axis is this
     # direction of the hand's frame (eril.policy.rvt.rotation.frame_offset): "xyz" locks where
-    # that axis is vertical. [1, 0, 0] is RVT's frame, locked in every side grasp.
-    rotation_frame_x: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
+    # that axis is vertical. [1, 0, 0] is RVT's frame, locked in every side grasp (place_wine: 60 %
+    # of its key actions). Over the 12 tasks' demos (targets and hands), [1, 1, -1] stays at
+    # least 48 deg from the lock (99 % within a pitch of 42 deg); [1, 1, 1] 37 deg.
+    rotation_frame_x: list[float] = field(default_factory=lambda: [1.0, 1.0, -1.0])
     # The hand's own orientation as proprioception (RVT-2 reads the gripper pose too). The demos
     # choose a block's or a shape's grasp yaw among its symmetric ones as the one nearest the
     # hand's, and keep the hand's yaw on the way down and up: without it those targets are
