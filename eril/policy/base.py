@@ -53,6 +53,9 @@ class PolicyConfig:
     bc_defaults: ClassVar[dict] = {}
     # True: behaviour cloning trains one model on all the tasks asked for (eril.policy.multitask).
     multitask: ClassVar[bool] = False
+    # Settings added after checkpoints were saved, with the value those checkpoints were made
+    # with where it is not the new default (load_policy and the retrain check read them so).
+    saved_before: ClassVar[dict] = {}
 
     task: str = ""
     num_variations: int = 1

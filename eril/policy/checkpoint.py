@@ -18,7 +18,7 @@ from safetensors.torch import load_file, save_file
 import eril
 from eril.errors import ErilError, read_json_object
 from eril.policy.base import KeyframePolicy
-from eril.policy.factory import make_config, make_policy
+from eril.policy.factory import config_class, make_config, make_policy
 
 FORMAT_VERSION = "eril-policy/2"
 
@@ -74,7 +74,8 @@ def load_policy(directory: str | Path, task: str | None = None) -> tuple[Keyfram
             "use the checkpoint trained for this task"
         )
     try:
-        config = make_config(meta["policy_type"], **meta["policy"])
+        saved_before = config_class(meta["policy_type"]).saved_before
+        config = make_config(meta["policy_type"], **{**saved_before, **meta["policy"]})
     except (KeyError, TypeError) as exc:
         raise PolicyCheckpointError(f"{directory / 'config.json'} does not describe a policy ({exc})") from exc
     policy = make_policy(config)

@@ -111,8 +111,10 @@ def resume_settings(config: BCConfig) -> dict:
 
 def added_policy_settings(policy_config: PolicyConfig) -> dict[str, dict]:
     """``check_or_retrain``'s ``added`` for a key with ``"policy"``: every setting's default, so a
-    checkpoint saved before a setting existed counts as made with its default."""
-    return {"policy": json.loads(json.dumps(type(policy_config)().to_dict()))}
+    checkpoint saved before a setting existed counts as made with its default (or the value in
+    the config class's ``saved_before``)."""
+    cls = type(policy_config)
+    return {"policy": json.loads(json.dumps({**cls().to_dict(), **cls.saved_before}))}
 
 
 def lr_factor(config: BCConfig, epoch: int, elapsed_s: float = 0.0) -> float:

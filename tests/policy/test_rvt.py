@@ -1,6 +1,7 @@
 """The RVT-style visual policy: renderer geometry, differentiable decoding, energy gradients."""
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -396,3 +397,25 @@ def test_clouds_of_an_older_layout_are_refused(cloud_dataset, tmp_path):
     config = policy_config_for(TASK, read_info(old)["tasks"][TASK], BCConfig(policy="rvt"))
     with pytest.raises(ErilError, match="clouds of layout 1.*collect again"):
         attach_clouds(frame, old, config)
+
+
+def test_a_checkpoint_saved_before_the_bins_frame_offset_loads_in_rvts_frame(trained, tmp_path):
+    # Checkpoints saved before `rotation_frame_x` existed were trained on bins of the hand's own
+    # Euler angles: they must load so, and a training asked for with today's default must not
+    # take them for its own.
+    from eril.errors import ResumeError
+    from eril.policy.checkpoint import load_policy, save_policy
+    from eril.policy.train import added_policy_settings
+    from eril.resume import check_or_retrain
+
+    _, _, policy, _ = trained
+    save_policy(policy, tmp_path)
+    meta = json.loads((tmp_path / "config.json").read_text())
+    expected = {"policy": json.loads(json.dumps(policy.config.to_dict()))}
+    del meta["policy"]["rotation_frame_x"]
+    (tmp_path / "config.json").write_text(json.dumps(meta))
+    old, _ = load_policy(tmp_path)
+    assert old.config.rotation_frame_x == [1.0, 0.0, 0.0]
+    assert torch.equal(old.rotation_offset, torch.tensor([0.0, 0.0, 0.0, 1.0]))
+    with pytest.raises(ResumeError, match="rotation_frame_x"):
+        check_or_retrain(tmp_path, expected, added=added_policy_settings(policy.config))

@@ -28,6 +28,7 @@ class RVTConfig(PolicyConfig):
         "lr_schedule": "budget_cosine",
     }
     multitask: ClassVar[bool] = True  # one model for all tasks, as RVT and RVT-2
+    saved_before: ClassVar[dict] = {"rotation_frame_x": [1.0, 0.0, 0.0]}  # RVT's frame until 2026-12-22
 
     # Pixels and the robot's own state only: no object state (that is what makes it visual).
     inputs: list[str] = field(default_factory=lambda: ["robot_state", "variation", "k"])
