@@ -36,8 +36,9 @@ How (RVT-2, scaled to 2 cores):
    tokens. The rotation logits also get a von Mises bump at the hand's current Euler angles,
    scaled by a learned gate per axis: the demos keep the hand's yaw on the way down and up,
    which a gate says in one number (validation rotation error 16.8 -> 8.7 deg; in stack_blocks
-   every key action that keeps the yaw is within 10 deg). Near gimbal lock (side grasps) the x
-   and z bumps fade out. The bins are decoded as a chain (y given x, z given both;
+   every key action that keeps the yaw is within 10 deg). The bins are Euler angles of the hand
+   times a constant turn whose x axis no demo holds vertical, so that side grasps are not at
+   gimbal lock, and they are decoded as a chain (y given x, z given both;
    :mod:`eril.policy.rvt.rotation`), so that two ways the demos hold a hand do not mix.
 
 The sizes (32 px, width 64, one layer each way per stage; 0.65 M parameters, 0.26 M of them the
