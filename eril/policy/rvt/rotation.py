@@ -37,13 +37,11 @@ def frame_offset(x_axis: list[float] | tuple[float, ...]) -> torch.Tensor:
     if v.shape != (3,) or not torch.isfinite(v).all() or v.norm() < 1e-9:
         raise ValueError(f"the rotation frame's x axis must be 3 finite numbers, not all 0; got {list(x_axis)}")
     v = v / v.norm()
-    axis = torch.linalg.cross(torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), v)
-    if axis.norm() < 1e-9:  # x itself, or -x: half a turn about z
-        axis = torch.tensor([0.0, 0.0, 1.0 if v[0] < 0 else 0.0], dtype=torch.float64)
-    else:
-        axis = axis / axis.norm()
-    angle = torch.atan2(torch.linalg.cross(torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), v).norm(), v[0])
-    return torch.cat([axis * torch.sin(angle / 2), torch.cos(angle / 2).reshape(1)]).float()
+    normal = torch.linalg.cross(torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), v)  # sin(angle) * axis
+    if normal.norm() < 1e-9:  # x itself (no turn), or -x (half a turn about z)
+        return torch.tensor([0.0, 0.0, 0.0, 1.0] if v[0] > 0 else [0.0, 0.0, 1.0, 0.0])
+    angle = torch.atan2(normal.norm(), v[0])
+    return torch.cat([normal / normal.norm() * torch.sin(angle / 2), torch.cos(angle / 2).reshape(1)]).float()
 
 
 def euler_bins(quaternion: torch.Tensor, bins: int) -> torch.Tensor:
