@@ -51,6 +51,20 @@ def test_renderer_puts_a_point_where_the_camera_formulas_say():
     assert (render_views(torch.tensor([[[1.5, 0.0, 0.0, 1.0, 1.0, 1.0]]]), size)[0, :, 6] == -1).all()
 
 
+def test_far_side_views_see_behind_the_cube_and_never_in_front_of_it():
+    size = 32
+    below = [0.2, -0.4, -1.8, 0.0, 1.0, 0.0]  # under the cube: behind the top view's far face
+    above = [0.2, -0.4, 1.5, 1.0, 0.0, 0.0]  # over it: between the top camera and the cube
+    cloud = torch.tensor([[below, above]])
+    assert (render_views(cloud, size)[0, :, 6] == -1).all()  # neither is inside the cube
+    views = render_views(cloud, size, far_side=True)[0]
+    row, col = int(size / 2 * (0.4 + 1)), int(size / 2 * (0.2 + 1))  # top: u = x, v = -y
+    assert views[0, 3:6, row, col].tolist() == [0.0, 1.0, 0.0]  # the top view sees the point below
+    assert views[0, 6, row, col] == pytest.approx((1 + 1.8) - 1)  # at its true depth
+    assert int((views[0, 6] > -1).sum()) == 1  # and not the one above, which would hide it
+    assert (views[1:, 6] == -1).all()  # outside the front and right views' images (v = -z)
+
+
 def test_decoder_inverts_the_projection_and_is_differentiable():
     size = 32
     position = torch.tensor([[0.1, -0.3, 0.2], [-0.77, 0.5, -0.9], [0.95, 0.9, 0.0]])
@@ -413,9 +427,11 @@ def test_a_checkpoint_saved_before_the_bins_frame_offset_loads_in_rvts_frame(tra
     meta = json.loads((tmp_path / "config.json").read_text())
     expected = {"policy": json.loads(json.dumps(policy.config.to_dict()))}
     del meta["policy"]["rotation_frame_x"]
+    del meta["policy"]["stage2_far_side"]
     (tmp_path / "config.json").write_text(json.dumps(meta))
     old, _ = load_policy(tmp_path)
     assert old.config.rotation_frame_x == [1.0, 0.0, 0.0]
+    assert old.config.stage2_far_side is False
     assert torch.equal(old.rotation_offset, torch.tensor([0.0, 0.0, 0.0, 1.0]))
     with pytest.raises(ResumeError, match="rotation_frame_x"):
         check_or_retrain(tmp_path, expected, added=added_policy_settings(policy.config))

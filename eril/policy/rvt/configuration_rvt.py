@@ -28,7 +28,10 @@ class RVTConfig(PolicyConfig):
         "lr_schedule": "budget_cosine",
     }
     multitask: ClassVar[bool] = True  # one model for all tasks, as RVT and RVT-2
-    saved_before: ClassVar[dict] = {"rotation_frame_x": [1.0, 0.0, 0.0]}  # RVT's frame until 2026-12-22
+    saved_before: ClassVar[dict] = {
+        "rotation_frame_x": [1.0, 0.0, 0.0],  # RVT's frame until 2026-12-22
+        "stage2_far_side": False,  # until 2026-12-23
+    }
 
     # Pixels and the robot's own state only: no object state (that is what makes it visual).
     inputs: list[str] = field(default_factory=lambda: ["robot_state", "variation", "k"])
@@ -49,6 +52,10 @@ class RVTConfig(PolicyConfig):
     # in the zoomed views to place it by; alone, stage 2 then guessed, and made
     # stage 1's point worse (validation, 12 tasks: median 0.7-2.3 cm -> 1.7-4.1 cm there).
     stage1_prior: bool = True
+    # Stage 2's views also draw what lies behind their zoomed cube (a camera's far plane at
+    # infinity): 18 cm above the base cup (stack_cups), over the socket or a lid, the target's
+    # +-12 cm cube holds nothing, but its top view then sees the cup or socket below.
+    stage2_far_side: bool = True
     within_view_layers: int = 1
     cross_view_layers: int = 1
     heads: int = 4

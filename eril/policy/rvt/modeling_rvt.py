@@ -27,8 +27,9 @@ How (RVT-2, scaled to 2 cores):
    position embeddings added; a convolutional decoder with a skip connection upsamples them
    back to one translation heatmap per view (RVT-2's learned upsampling, convolutional here);
 4. stage 2 (RVT-2's coarse-to-fine) re-renders the cloud zoomed 4x around stage 1's point
-   (8 mm a pixel; in training around the target moved by up to 5 cm, RVT-2's teacher forcing)
-   and predicts the heatmaps again, as corrections to stage 1's log-probabilities seen through
+   (8 mm a pixel; in training around the target moved by up to 5 cm, RVT-2's teacher forcing;
+   each view also draws what lies behind its zoomed cube, as a camera with its far plane at
+   infinity: the cup under a target in free space) and predicts the heatmaps again, as corrections to stage 1's log-probabilities seen through
    the zoom (with a learned weight: a target in free space has nothing in the zoomed views to
    place it by, and stage 2 alone then made stage 1's point worse), and from its features the
    rotation (3 x 72 Euler bins, scipy "xyz", 5 deg), gripper and collision logits: each view's
@@ -300,7 +301,8 @@ class RVTPolicy(KeyframePolicy):
             centre = coarse
         xyz2 = (xyz - centre[:, None, :]) * zoom
         context2 = instruction + self.proprio2(torch.cat([(tcp - centre) * zoom, *hand, k], dim=-1))
-        views2 = self._with_colour_match(render_views(torch.cat([xyz2, rgb], dim=-1), s), prototypes)
+        views2 = render_views(torch.cat([xyz2, rgb], dim=-1), s, far_side=config.stage2_far_side)
+        views2 = self._with_colour_match(views2, prototypes)
         logits2, y0, tokens = self.stage2(views2, context2)
         if config.stage1_prior:  # stage 1's belief as the prior (detached: stage 1 learns from its own loss)
             logits2 = logits2 + self.stage1_prior_weight * zoom_maps(log_probs1.detach(), centre, zoom)

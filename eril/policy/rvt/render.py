@@ -12,6 +12,9 @@ camera's face of the cube):
 
 Each world axis is seen by two views, which is how a 3-D point is decoded from three heatmaps
 (:func:`voxel_scores`). Rendering is a z-buffer: per pixel the nearest points (ties averaged).
+A view draws the points within its image and from its camera's face of the cube on: up to the
+far face (depth 2), or, with ``far_side``, also beyond it, as a camera whose far plane is at
+infinity (a zoomed top view then sees the cup 18 cm under a target in free space).
 """
 
 from __future__ import annotations
@@ -38,17 +41,20 @@ def to_pixel(coordinate: torch.Tensor, size: int) -> torch.Tensor:
 
 
 @torch.no_grad()
-def render_views(cloud: torch.Tensor, size: int) -> torch.Tensor:
+def render_views(cloud: torch.Tensor, size: int, far_side: bool = False) -> torch.Tensor:
     """(B, N, 6) cube-coordinate cloud (xyz, RGB in [0, 1]) -> (B, 3, 10, S, S) images.
 
     Channels: the pixel's point xyz (cube units), RGB, depth - 1 (empty pixels: xyz and RGB 0,
     depth -1), and three constant location channels (view index, row, column in [-1, 1]).
-    Points outside the cube are not drawn.
+    Each view draws the points inside the cube; with ``far_side`` also those behind the cube's
+    far face within the view's image (depth > 2; never those between the camera and the cube).
     """
     batch, n, _ = cloud.shape
     xyz, rgb = cloud[..., :3], cloud[..., 3:6]
-    inside = (xyz.abs() <= 1.0).all(dim=-1, keepdim=True).expand(batch, n, 3)
-    u, v, depth = view_coordinates(xyz)
+    u, v, depth = view_coordinates(xyz)  # (B, N, 3) each: one entry per view
+    inside = (u.abs() <= 1.0) & (v.abs() <= 1.0) & (depth >= 0.0)
+    if not far_side:
+        inside = inside & (depth <= 2.0)
     col = to_pixel(u, size).floor().clamp(0, size - 1).long()
     row = to_pixel(v, size).floor().clamp(0, size - 1).long()
     dev = cloud.device
