@@ -29,9 +29,10 @@ How (RVT-2, scaled to 2 cores):
 4. stage 2 (RVT-2's coarse-to-fine) re-renders the cloud zoomed 4x around stage 1's point
    (8 mm a pixel; in training around the target moved by up to 5 cm, RVT-2's teacher forcing;
    each view also draws what lies behind its zoomed cube, as a camera with its far plane at
-   infinity: the cup under a target in free space) and predicts the heatmaps again, as corrections to stage 1's log-probabilities seen through
-   the zoom (with a learned weight: a target in free space has nothing in the zoomed views to
-   place it by, and stage 2 alone then made stage 1's point worse), and from its features the
+   infinity: the cup under a target in free space) and predicts the heatmaps again, as
+   corrections to stage 1's log-probabilities seen through the zoom (with a learned weight: a
+   target in free space had nothing in the zoomed cube to place it by, and stage 2 alone then
+   made stage 1's point worse), and from its features the
    rotation (3 x 72 Euler bins, scipy "xyz", 5 deg), gripper and collision logits: each view's
    features pooled under its own heatmap (the features where the action is) and its max-pooled
    tokens. The rotation logits also get a von Mises bump at the hand's current Euler angles,
