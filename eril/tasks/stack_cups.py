@@ -8,7 +8,9 @@ Variation v: the base cup (cup1 of cup0..cup2) is colour v, the other two cups d
 other colours at random. The cups are sampled in a 0.36 x 0.56 m area (RLBench: 0.40 x 0.60;
 trimmed to stay in reach), 0.05 m apart (rim to rim), without rotation; no task yaw (the
 spec is silent, and the area already spans the comfortable reach).
-Demo (10 key actions), per cup to stack: 0.068 m above the grasp point, O; grasp the wall
+Demo (10 key actions), the cup nearer the hand (at the episode's start) first; RLBench's demo
+takes them in a fixed order, which the scene does not show when the two cups are of random
+colours. Per cup to stack: 0.068 m above the grasp point, O; grasp the wall
 2 cm below the rim (TCP on the wall's mid-surface, top down, fingers across the wall, at a
 wall's centre on the side where the fingers and hand clear the other cups), C; lift to
 h 0.294, IC; above the base cup at h 0.317 (collision checked); down until the held cup is
@@ -131,9 +133,18 @@ class StackCups(Task):
                 best, best_score = theta, score
         return best
 
+    def stacking_order(self, sim: PandaSim) -> list[int]:
+        """The indices of the cups to stack, the one nearer the TCP (in xy) first.
+
+        A rule the scene shows: the demos took cup0 first, but cup0 and cup2 are both of a
+        random other colour, so which one a demo took first was a coin the policy could not see
+        (the full model's heatmaps split between the two cups at the first pre-grasp)."""
+        tcp = sim.observe().tcp_position[:2]  # (runs the kinematics first)
+        return sorted(STACKED, key=lambda i: float(np.linalg.norm(self.body_pos(sim, f"cup{i}")[:2] - tcp)))
+
     def waypoints(self, sim: PandaSim) -> list[Waypoint]:
         out = []
-        for n, i in enumerate(STACKED):
+        for n, i in enumerate(self.stacking_order(sim)):
             cup = f"cup{i}"
 
             def grasp_pose(cup: str = cup, h: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

@@ -1,5 +1,6 @@
 """stack_cups: the hollow, tapered cups really nest; one stacked cup is not enough."""
 
+import numpy as np
 import pytest
 
 from eril.tasks.demo import DemoRunner
@@ -36,3 +37,18 @@ def test_one_stacked_cup_does_not_succeed(runner):
     runner.reset(1, 5)
     drop_into(runner, "cup0", f"cup{BASE}", NEST_STEP + 0.03)
     assert not runner.task.check_success(runner.sim)
+
+
+def test_the_demo_takes_the_cup_nearer_the_hand_first(runner):
+    """Which cup a demo stacks first is a rule the scene shows, not the cups' index order."""
+    task, sim = runner.task, runner.sim
+    firsts = set()
+    for seed in range(6):
+        runner.reset(seed, seed)
+        tcp = sim.observe().tcp_position[:2]
+        distance = {i: np.linalg.norm(task.body_pos(sim, f"cup{i}")[:2] - tcp) for i in (0, 2)}
+        nearer = min(distance, key=distance.get)
+        names = [wp.name for wp in task.waypoints(sim)]
+        assert names[0] == f"above_cup{nearer}" and names[5] == f"above_cup{2 - nearer}"
+        firsts.add(nearer)
+    assert firsts == {0, 2}  # both orders occur in six scenes
