@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from eril.policy.base import PolicyConfig, PolicyConfigError
-from eril.sim.scene import WORKSPACE_MAX, WORKSPACE_MIN
+from eril.sim.scene import TABLE_TOP_Z, WORKSPACE_MAX, WORKSPACE_MIN
 
 
 @dataclass
@@ -31,6 +31,7 @@ class RVTConfig(PolicyConfig):
     saved_before: ClassVar[dict] = {
         "rotation_frame_x": [1.0, 0.0, 0.0],  # RVT's frame until 2026-12-22
         "stage2_far_side": False,  # until 2026-12-23
+        "axis_cue_slabs_m": [],  # until 2026-12-23
     }
 
     # Pixels and the robot's own state only: no object state (that is what makes it visual).
@@ -88,6 +89,16 @@ class RVTConfig(PolicyConfig):
     # "keep the angle" is one number to learn rather than a map from angles to 72 bins.
     hand_rotation: bool = True
     keep_angle_kappa: float = 50.0
+    # The principal axis of the cloud around stage 2's point, per slab of height above the table
+    # (edges in m; :mod:`eril.policy.rvt.object_axis`), into the rotation and flag head: a yaw cue
+    # for elongated objects (sweep's broom is grasped along its handle, 7.6 deg off without it).
+    # Points weighted by a Gaussian of ``axis_cue_sigma_m`` in xy; the axis as a population code
+    # over ``axis_cue_bins`` bins of 180 deg, of concentration ``axis_cue_kappa``. Empty: off.
+    axis_cue_slabs_m: list[float] = field(default_factory=lambda: [0.003, 0.02, 0.05, 0.12, 0.3])
+    axis_cue_sigma_m: float = 0.06
+    axis_cue_bins: int = 36
+    axis_cue_kappa: float = 10.0
+    table_top_z: float = TABLE_TOP_Z  # m
     heatmap_sigma_px: float = 1.5
     # Decoding: softmax over a (2w + 1)^3 window of voxels around the heatmaps' joint argmax, and a
     # circular expectation over +-w rotation bins around the argmax bin (differentiable in both).
@@ -114,5 +125,10 @@ class RVTConfig(PolicyConfig):
             raise PolicyConfigError(f"width {self.width} must be divisible by heads {self.heads}")
         if len(self.rotation_frame_x) != 3 or not any(self.rotation_frame_x):
             raise PolicyConfigError(f"rotation_frame_x: 3 numbers not all 0, got {self.rotation_frame_x}")
+        edges = self.axis_cue_slabs_m
+        if edges and (len(edges) < 2 or any(b <= a for a, b in zip(edges[:-1], edges[1:], strict=True))):
+            raise PolicyConfigError(f"axis_cue_slabs_m: at least 2 increasing heights (m) or none, got {edges}")
+        if edges and (self.axis_cue_sigma_m <= 0 or self.axis_cue_bins < 1):
+            raise PolicyConfigError("axis_cue_sigma_m must be positive and axis_cue_bins at least 1")
         if len(self.scene_low) != 3 or len(self.scene_high) != 3:
             raise PolicyConfigError("scene_low and scene_high are 3 numbers each (m)")

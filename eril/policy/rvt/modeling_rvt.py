@@ -73,6 +73,7 @@ from torch import nn
 from eril.geometry import axis_quat, euler_xyz_to_quat, matrix_to_euler_xyz, quat_multiply, quat_xyzw_to_matrix
 from eril.policy.base import KeyframePolicy, PolicyOutput
 from eril.policy.rvt.configuration_rvt import RVTConfig
+from eril.policy.rvt.object_axis import axis_cue_size, object_axis_cue
 from eril.policy.rvt.render import (
     decode_position,
     render_views,
@@ -230,6 +231,8 @@ class RVTPolicy(KeyframePolicy):
         if config.stage1_prior:  # how much stage 2 trusts stage 1 (learned, from a product of the two)
             self.stage1_prior_weight = nn.Parameter(torch.ones(1))
         pooled = 3 * (c + w) + hand  # per view: heatmap-pooled decoder features + max-pooled tokens
+        if config.axis_cue_slabs_m:
+            pooled += axis_cue_size(len(config.axis_cue_slabs_m) - 1, config.axis_cue_bins)
         gates = 3 if config.hand_rotation else 0  # per Euler axis: how much to keep the hand's angle
         self.action_head = nn.Sequential(
             nn.Linear(pooled, 2 * w), nn.GELU(), nn.Linear(2 * w, 3 * config.rotation_bins + 2 + gates)
@@ -313,7 +316,9 @@ class RVTPolicy(KeyframePolicy):
         # Rotation and flags from stage 2: features under each view's heatmap, and max-pooled tokens.
         probs = log_probs2.exp().reshape(b * 3, 1, s * s)
         at_action = (probs * y0.flatten(2)).sum(-1).reshape(b, -1)
-        features = torch.cat([at_action, tokens.amax(dim=2).reshape(b, -1), *hand], dim=-1)
+        features = torch.cat(
+            [at_action, tokens.amax(dim=2).reshape(b, -1), *hand, *self._axis_cue(xyz, centre, shift)], dim=-1
+        )
         hidden = self.action_head[1](self.action_head[0](features))
         head = self.action_head[2](hidden)
         nbins = config.rotation_bins
@@ -356,6 +361,20 @@ class RVTPolicy(KeyframePolicy):
                 "shift": shift,
             },
         )
+
+    def _axis_cue(self, xyz: torch.Tensor, centre: torch.Tensor, shift: torch.Tensor) -> list[torch.Tensor]:
+        """The object-axis cue around stage 2's point (none if off), from the augmented cube's cloud."""
+        config = self.config
+        if not config.axis_cue_slabs_m:
+            return []
+        half = self.scene_half
+        table = (config.table_top_z - self.scene_centre[2]) / half + shift[:, 2]  # cube units
+        height = (xyz[..., 2] - table[:, None]) * half  # m
+        xy = (xyz[..., :2] - centre.detach()[:, None, :2]) * half  # m
+        cue = object_axis_cue(
+            xy, height, config.axis_cue_slabs_m, config.axis_cue_sigma_m, config.axis_cue_bins, config.axis_cue_kappa
+        )
+        return [cue]
 
     def _colour_prototypes(self, variation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Per sample and clause: the weighted RGB prototype of its words (B, C, 3), and whether

@@ -1,0 +1,75 @@
+"""The object-axis cue: it reads an elongated object's yaw, ignores the table plane, and turns
+with the scene under the yaw augmentation."""
+
+import math
+
+import pytest
+import torch
+
+from eril.policy.base import PolicyConfigError
+from eril.policy.rvt.configuration_rvt import RVTConfig
+from eril.policy.rvt.modeling_rvt import RVTPolicy
+from eril.policy.rvt.object_axis import axis_cue_size, object_axis_cue, principal_axis_deg
+
+EDGES = [0.003, 0.02, 0.05, 0.12, 0.3]
+BINS = 36
+
+
+def handle(angle_deg: float, height_m: float, n: int = 200, length_m: float = 0.2) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points along a line through the origin at ``angle_deg``, at one height; xy [m] (1, n, 2), heights (1, n)."""
+    t = torch.linspace(-length_m / 2, length_m / 2, n)
+    a = math.radians(angle_deg)
+    xy = torch.stack([t * math.cos(a), t * math.sin(a)], dim=-1)[None]
+    return xy, torch.full((1, n), height_m)
+
+
+@pytest.mark.parametrize("angle", [-60.0, 0.0, 30.0, 85.0])
+def test_a_handle_gives_its_axis_in_its_slab_and_nothing_elsewhere(angle):
+    xy, h = handle(angle, 0.07)  # slab 2: 5-12 cm above the table
+    cue = object_axis_cue(xy, h, EDGES, 0.06, BINS, 10.0)
+    assert cue.shape == (1, axis_cue_size(4, BINS))
+    assert principal_axis_deg(cue, 2, BINS).item() == pytest.approx(angle, abs=0.1)
+    per_slab = cue.reshape(4, BINS + 3)
+    assert per_slab[2, :BINS].argmax().item() == round(angle / 5.0) % BINS  # the code peaks at its bin
+    assert torch.hypot(per_slab[2, BINS], per_slab[2, BINS + 1]).item() > 0.95  # a line: anisotropy ~1
+    for empty in (0, 1, 3):
+        assert per_slab[empty].abs().max().item() == 0.0
+
+
+def test_the_table_plane_and_a_round_object_say_no_axis():
+    xy, _ = handle(30.0, 0.0)
+    table = object_axis_cue(xy, torch.zeros(1, 200), EDGES, 0.06, BINS, 10.0)  # below the first edge
+    assert table.abs().max().item() == 0.0
+    a = torch.linspace(0, 2 * math.pi, 401)[:-1]
+    ring = torch.stack([0.04 * torch.cos(a), 0.04 * torch.sin(a)], dim=-1)[None]
+    round_cue = object_axis_cue(ring, torch.full((1, 400), 0.07), EDGES, 0.06, BINS, 10.0).reshape(4, BINS + 3)
+    assert torch.hypot(round_cue[2, BINS], round_cue[2, BINS + 1]).item() < 0.01
+
+
+def test_the_policys_cue_turns_with_the_augmentations_yaw():
+    """Cloud and centre turned by a yaw about z (the training's augmentation): the axis turns by it."""
+    policy = RVTPolicy(RVTConfig(descriptions=["sweep"], num_variations=1))
+    xy, _ = handle(20.0, 0.0, n=300)
+    table_z = (policy.config.table_top_z - policy.scene_centre[2]) / policy.scene_half
+    centre = torch.tensor([[0.1, -0.2, 0.0]])
+    xyz = torch.cat([xy / policy.scene_half, torch.full((1, 300, 1), 0.0)], dim=-1)
+    xyz[..., 2] = table_z + 0.07 / policy.scene_half  # 7 cm above the table
+    xyz[..., :2] += centre[:, None, :2]
+    shift = torch.zeros(1, 3)
+    before = principal_axis_deg(policy._axis_cue(xyz, centre, shift)[0], 2, BINS)
+    yaw = torch.tensor([math.radians(35.0)])
+    after = principal_axis_deg(
+        policy._axis_cue(policy._rotate_z(xyz, yaw), policy._rotate_z(centre, yaw), shift)[0], 2, BINS
+    )
+    assert before.item() == pytest.approx(20.0, abs=0.1)
+    assert after.item() == pytest.approx(55.0, abs=0.1)
+    # A vertical shift moves the table with the cloud: the points stay in their slab.
+    up = torch.tensor([[0.0, 0.0, 0.05]])
+    lifted = policy._axis_cue(xyz + up[:, None, :], centre + up, up)[0]
+    assert principal_axis_deg(lifted, 2, BINS).item() == pytest.approx(20.0, abs=0.1)
+
+
+def test_slab_edges_must_increase():
+    with pytest.raises(PolicyConfigError, match="axis_cue_slabs_m"):
+        RVTConfig(axis_cue_slabs_m=[0.05, 0.02])
+    assert RVTConfig(axis_cue_slabs_m=[]).axis_cue_slabs_m == []
