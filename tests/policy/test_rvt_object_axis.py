@@ -3,6 +3,7 @@ with the scene under the yaw augmentation."""
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -73,3 +74,39 @@ def test_slab_edges_must_increase():
     with pytest.raises(PolicyConfigError, match="axis_cue_slabs_m"):
         RVTConfig(axis_cue_slabs_m=[0.05, 0.02])
     assert RVTConfig(axis_cue_slabs_m=[]).axis_cue_slabs_m == []
+
+
+@pytest.fixture(scope="module")
+def sweep_rows(tmp_path_factory):
+    """The first key action (above the broom's handle) of 4 real sweep demos, with their clouds."""
+    from eril.data.collect import CollectConfig, collect
+    from eril.data.dataset import load_key_actions
+    from eril.policy.data import attach_clouds, expert_rows
+
+    out = tmp_path_factory.mktemp("ds") / "sweep"
+    collect(
+        CollectConfig(tasks=["sweep_to_dustpan_of_size"], demos=4, out=str(out), seed=3, point_cloud=4096),
+        command="test",
+    )
+    rows = expert_rows(load_key_actions(out))
+    config = RVTConfig(descriptions=["sweep"], num_variations=1)
+    return attach_clouds(rows[rows["k"] == 0], out, config), config
+
+
+def test_the_cue_at_the_pre_grasp_says_the_brooms_grasp_yaw(sweep_rows):
+    """On real clouds: the handle's axis (the slab 5-12 cm above the table) is the hand's yaw at
+    the demo's pre-grasp, within 2 deg, over yaws that vary by the task's +-15 deg."""
+    from scipy.spatial.transform import Rotation
+
+    from eril.policy.data import policy_batch
+
+    rows, config = sweep_rows
+    policy = RVTPolicy(config)
+    batch = policy_batch(rows, config)
+    xyz = policy.to_cube(batch["point_cloud"][..., :3].float())
+    centre = policy.to_cube(batch["action"][:, :3].float())
+    axis = principal_axis_deg(policy._axis_cue(xyz, centre, torch.zeros(len(rows), 3))[0], 2, BINS).numpy()
+    hand_x = Rotation.from_quat(batch["action"][:, 3:7].numpy()).as_matrix()[:, :, 0]
+    yaw = np.degrees(np.arctan2(hand_x[:, 1], hand_x[:, 0]))
+    difference = (yaw - axis + 90) % 180 - 90  # axes are mod 180 deg
+    assert len(rows) == 4 and np.abs(difference).max() < 2.0

@@ -34,8 +34,10 @@ How (RVT-2, scaled to 2 cores):
    target in free space had nothing in the zoomed cube to place it by, and stage 2 alone then
    made stage 1's point worse), and from its features the
    rotation (3 x 72 Euler bins, scipy "xyz", 5 deg), gripper and collision logits: each view's
-   features pooled under its own heatmap (the features where the action is) and its max-pooled
-   tokens. The rotation logits also get a von Mises bump at the hand's current Euler angles,
+   features pooled under its own heatmap (the features where the action is), its max-pooled
+   tokens, and the principal axis of the cloud around the point per slab of height above the
+   table (:mod:`eril.policy.rvt.object_axis`; a broom's grasp yaw is in it to 0.5 deg, and
+   pooled features read it 7.6 deg off). The rotation logits also get a von Mises bump at the hand's current Euler angles,
    scaled by a learned gate per axis: the demos keep the hand's yaw on the way down and up,
    which a gate says in one number (validation rotation error 16.8 -> 8.7 deg; in stack_blocks
    every key action that keeps the yaw is within 10 deg). The bins are Euler angles of the hand
