@@ -8,11 +8,11 @@ import pytest
 import torch
 
 from eril.policy.base import PolicyConfigError
-from eril.policy.rvt.configuration_rvt import RVTConfig
+from eril.policy.rvt.configuration_rvt import AXIS_CUE_SLABS_M, RVTConfig
 from eril.policy.rvt.modeling_rvt import RVTPolicy
 from eril.policy.rvt.object_axis import axis_cue_size, object_axis_cue, principal_axis_deg
 
-EDGES = [0.003, 0.02, 0.05, 0.12, 0.3]
+EDGES = AXIS_CUE_SLABS_M
 BINS = 36
 
 
@@ -49,7 +49,7 @@ def test_the_table_plane_and_a_round_object_say_no_axis():
 
 def test_the_policys_cue_turns_with_the_augmentations_yaw():
     """Cloud and centre turned by a yaw about z (the training's augmentation): the axis turns by it."""
-    policy = RVTPolicy(RVTConfig(descriptions=["sweep"], num_variations=1))
+    policy = RVTPolicy(RVTConfig(descriptions=["sweep"], num_variations=1, axis_cue_slabs_m=EDGES))
     xy, _ = handle(20.0, 0.0, n=300)
     table_z = (policy.config.table_top_z - policy.scene_centre[2]) / policy.scene_half
     centre = torch.tensor([[0.1, -0.2, 0.0]])
@@ -73,7 +73,7 @@ def test_the_policys_cue_turns_with_the_augmentations_yaw():
 def test_slab_edges_must_increase():
     with pytest.raises(PolicyConfigError, match="axis_cue_slabs_m"):
         RVTConfig(axis_cue_slabs_m=[0.05, 0.02])
-    assert RVTConfig(axis_cue_slabs_m=[]).axis_cue_slabs_m == []
+    assert RVTConfig().axis_cue_slabs_m == []  # off by default (see the config)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def sweep_rows(tmp_path_factory):
         command="test",
     )
     rows = expert_rows(load_key_actions(out))
-    config = RVTConfig(descriptions=["sweep"], num_variations=1)
+    config = RVTConfig(descriptions=["sweep"], num_variations=1, axis_cue_slabs_m=EDGES)
     return attach_clouds(rows[rows["k"] == 0], out, config), config
 
 

@@ -12,6 +12,10 @@ from typing import ClassVar
 from eril.policy.base import PolicyConfig, PolicyConfigError
 from eril.sim.scene import TABLE_TOP_Z, WORKSPACE_MAX, WORKSPACE_MIN
 
+# Height slabs above the table [m] for the object-axis cue, as it was measured (see
+# ``RVTConfig.axis_cue_slabs_m``): the table plane out, a handle, what stands on the table, a hand above.
+AXIS_CUE_SLABS_M = [0.003, 0.02, 0.05, 0.12, 0.3]
+
 
 @dataclass
 class RVTConfig(PolicyConfig):
@@ -31,7 +35,6 @@ class RVTConfig(PolicyConfig):
     saved_before: ClassVar[dict] = {
         "rotation_frame_x": [1.0, 0.0, 0.0],  # RVT's frame until 2026-12-22
         "stage2_far_side": False,  # until 2026-12-23
-        "axis_cue_slabs_m": [],  # until 2026-12-23
     }
 
     # Pixels and the robot's own state only: no object state (that is what makes it visual).
@@ -93,8 +96,12 @@ class RVTConfig(PolicyConfig):
     # (edges in m; :mod:`eril.policy.rvt.object_axis`), into the rotation and flag head: a yaw cue
     # for elongated objects (sweep's broom is grasped along its handle, 7.6 deg off without it).
     # Points weighted by a Gaussian of ``axis_cue_sigma_m`` in xy; the axis as a population code
-    # over ``axis_cue_bins`` bins of 180 deg, of concentration ``axis_cue_kappa``. Empty: off.
-    axis_cue_slabs_m: list[float] = field(default_factory=lambda: [0.003, 0.02, 0.05, 0.12, 0.3])
+    # over ``axis_cue_bins`` bins of 180 deg, of concentration ``axis_cue_kappa``. Empty: off, the
+    # default: trained on all 12 tasks with [0.003, 0.02, 0.05, 0.12, 0.3] (AXIS_CUE_SLABS_M), sweep's
+    # grasp was read 5.2 deg off instead of 7.6 but success did not move (paired on 1,200 scenes:
+    # -1.9 points [-4.5, +0.7]; README, 2026-12-23): the head maps the cue into the bins' Euler
+    # angles, whose frame is not the yaw's, only so well.
+    axis_cue_slabs_m: list[float] = field(default_factory=list)
     axis_cue_sigma_m: float = 0.06
     axis_cue_bins: int = 36
     axis_cue_kappa: float = 10.0

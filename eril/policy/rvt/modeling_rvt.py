@@ -26,24 +26,24 @@ How (RVT-2, scaled to 2 cores):
    within-view then cross-view attention), with the instruction, proprioception and learned
    position embeddings added; a convolutional decoder with a skip connection upsamples them
    back to one translation heatmap per view (RVT-2's learned upsampling, convolutional here);
-4. stage 2 (RVT-2's coarse-to-fine) re-renders the cloud zoomed 4x around stage 1's point
-   (8 mm a pixel; in training around the target moved by up to 5 cm, RVT-2's teacher forcing;
-   each view also draws what lies behind its zoomed cube, as a camera with its far plane at
+4. stage 2 (RVT-2's coarse-to-fine) re-renders the cloud zoomed 4x around stage 1's point (8 mm
+   a pixel; in training around the target moved by up to 5 cm, RVT-2's teacher forcing; each
+   view also draws what lies behind its zoomed cube, as a camera with its far plane at
    infinity: the cup under a target in free space) and predicts the heatmaps again, as
    corrections to stage 1's log-probabilities seen through the zoom (with a learned weight: a
    target in free space had nothing in the zoomed cube to place it by, and stage 2 alone then
-   made stage 1's point worse), and from its features the
-   rotation (3 x 72 Euler bins, scipy "xyz", 5 deg), gripper and collision logits: each view's
-   features pooled under its own heatmap (the features where the action is), its max-pooled
-   tokens, and the principal axis of the cloud around the point per slab of height above the
-   table (:mod:`eril.policy.rvt.object_axis`; a broom's grasp yaw is in it to 0.5 deg, and
-   pooled features read it 7.6 deg off). The rotation logits also get a von Mises bump at the hand's current Euler angles,
-   scaled by a learned gate per axis: the demos keep the hand's yaw on the way down and up,
-   which a gate says in one number (validation rotation error 16.8 -> 8.7 deg; in stack_blocks
-   every key action that keeps the yaw is within 10 deg). The bins are Euler angles of the hand
-   times a constant turn whose x axis no demo holds vertical, so that side grasps are not at
-   gimbal lock, and they are decoded as a chain (y given x, z given both;
-   :mod:`eril.policy.rvt.rotation`), so that two ways the demos hold a hand do not mix.
+   made stage 1's point worse), and from its features the rotation (3 x 72 Euler bins, scipy
+   "xyz", 5 deg), gripper and collision logits: each view's features pooled under its own
+   heatmap (the features where the action is), its max-pooled tokens, and optionally
+   (``axis_cue_slabs_m``, off by default) the principal axis of the cloud around the point per
+   slab of height above the table (:mod:`eril.policy.rvt.object_axis`). The rotation logits
+   also get a von Mises bump at the hand's current Euler angles, scaled by a learned gate per
+   axis: the demos keep the hand's yaw on the way down and up, which a gate says in one number
+   (validation rotation error 16.8 -> 8.7 deg; in stack_blocks every key action that keeps the
+   yaw is within 10 deg). The bins are Euler angles of the hand times a constant turn whose x
+   axis no demo holds vertical, so that side grasps are not at gimbal lock, and they are
+   decoded as a chain (y given x, z given both; :mod:`eril.policy.rvt.rotation`), so that two
+   ways the demos hold a hand do not mix.
 
 The sizes (32 px, width 64, one layer each way per stage; 0.65 M parameters, 0.26 M of them the
 4096-bin bag's embedding) are what 2 cores train: measured 37 samples/s on one thread of a
