@@ -75,7 +75,9 @@ class BCConfig:
         if self.lr <= 0 or not np.isfinite(self.lr):
             raise ErilError(f"lr must be a positive number, got {self.lr}")
         if self.lr_schedule not in ("cosine", "constant", "budget_cosine"):
-            raise ErilError(f"lr_schedule must be 'cosine', 'constant' or 'budget_cosine', got {self.lr_schedule!r}")
+            raise ErilError(
+                f"lr_schedule must be 'cosine', 'constant' or 'budget_cosine', got {self.lr_schedule!r}"
+            )
         if not 0.0 <= self.min_lr_fraction <= 1.0:
             raise ErilError(f"min_lr_fraction must be in [0, 1], got {self.min_lr_fraction}")
         if self.batch_size < 1 or self.patience < 1:

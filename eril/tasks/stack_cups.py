@@ -103,6 +103,9 @@ class StackCups(Task):
         for i, (p, c) in enumerate(zip(positions, colours, strict=True)):
             self.place_free(sim, f"cup{i}", (p[0], p[1], 0.0005))
             self.set_rgb(sim, self.cup_geoms[i], COLORS[c][1])
+        # Decided once per episode (and kept by snapshots, as a task attribute): waypoints() is
+        # also called mid-episode (diagnosis, recovery labels), where the hand is elsewhere.
+        self.order = self.stacking_order(sim)
 
     def grasp_direction(self, sim: PandaSim, cup: str) -> float:
         """Angle [rad] of the grasp point from the cup's axis: a wall's centre, clear of the other cups."""
@@ -134,7 +137,7 @@ class StackCups(Task):
         return best
 
     def stacking_order(self, sim: PandaSim) -> list[int]:
-        """The indices of the cups to stack, the one nearer the TCP (in xy) first.
+        """The indices of the cups to stack, the one nearer the TCP (in xy) first (at reset: ``order``).
 
         A rule the scene shows: the demos took cup0 first, but cup0 and cup2 are both of a
         random other colour, so which one a demo took first was a coin the policy could not see
@@ -144,7 +147,7 @@ class StackCups(Task):
 
     def waypoints(self, sim: PandaSim) -> list[Waypoint]:
         out = []
-        for n, i in enumerate(self.stacking_order(sim)):
+        for n, i in enumerate(self.order):
             cup = f"cup{i}"
 
             def grasp_pose(cup: str = cup, h: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

@@ -51,4 +51,9 @@ def test_the_demo_takes_the_cup_nearer_the_hand_first(runner):
         names = [wp.name for wp in task.waypoints(sim)]
         assert names[0] == f"above_cup{nearer}" and names[5] == f"above_cup{2 - nearer}"
         firsts.add(nearer)
+        # Decided at reset: the other cup moved under the hand later does not change it.
+        local = task.root_rotation().T @ (np.array([*tcp, task.root_pos[2]]) - task.root_pos)
+        task.place_free(sim, f"cup{2 - nearer}", (local[0], local[1], 0.0005))
+        sim.forward()
+        assert task.waypoints(sim)[0].name == f"above_cup{nearer}"
     assert firsts == {0, 2}  # both orders occur in six scenes

@@ -96,11 +96,10 @@ class RVTConfig(PolicyConfig):
     # (edges in m; :mod:`eril.policy.rvt.object_axis`), into the rotation and flag head: a yaw cue
     # for elongated objects (sweep's broom is grasped along its handle, 7.6 deg off without it).
     # Points weighted by a Gaussian of ``axis_cue_sigma_m`` in xy; the axis as a population code
-    # over ``axis_cue_bins`` bins of 180 deg, of concentration ``axis_cue_kappa``. Empty: off, the
-    # default: trained on all 12 tasks with [0.003, 0.02, 0.05, 0.12, 0.3] (AXIS_CUE_SLABS_M), sweep's
-    # grasp was read 5.2 deg off instead of 7.6 but success did not move (paired on 1,200 scenes:
-    # -1.9 points [-4.5, +0.7]; README, 2026-12-23): the head maps the cue into the bins' Euler
-    # angles, whose frame is not the yaw's, only so well.
+    # over ``axis_cue_bins`` bins of 180 deg, of concentration ``axis_cue_kappa``. Off (empty) by
+    # default: trained on all 12 tasks with AXIS_CUE_SLABS_M, sweep's grasp was read 5.2 deg off
+    # instead of 7.6 but success did not move (-1.9 points [-4.5, +0.7], paired; README,
+    # 2026-12-23 evening).
     axis_cue_slabs_m: list[float] = field(default_factory=list)
     axis_cue_sigma_m: float = 0.06
     axis_cue_bins: int = 36
