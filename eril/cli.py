@@ -216,6 +216,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         threads=args.threads,
         snapshot_epochs=_epoch_list(args.snapshot_epochs),
         recovery=args.recovery,
+        policy_settings=_policy_settings(args.policy_set),
     )
     print(
         train_policies(
@@ -224,6 +225,22 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     )
     print(f"{args.policy} policies in {args.out}/<task>")
     return 0
+
+
+def _policy_settings(pairs: list[str]) -> dict:
+    """``KEY=VALUE`` pairs (VALUE as JSON, else a string) -> the policy config's overrides."""
+    import json
+
+    settings = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or not key:
+            raise ErilError(f"--policy-set takes KEY=VALUE (e.g. --policy-set image_size=48), got {pair!r}")
+        try:
+            settings[key] = json.loads(text)
+        except json.JSONDecodeError:
+            settings[key] = text
+    return settings
 
 
 def _cmd_probe_predictor(args: argparse.Namespace) -> int:
@@ -575,6 +592,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"
     )
     tpol.add_argument("--seed", type=int, default=0)
+    tpol.add_argument(
+        "--policy-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a setting of the policy's config (VALUE as JSON; repeatable), e.g. "
+        "--policy-set 'axis_cue_slabs_m=[0.003, 0.02, 0.05, 0.12, 0.3]' --policy-set axis_cue_prior=true",
+    )
     tpol.add_argument(
         "--restarts",
         type=int,

@@ -224,9 +224,16 @@ def test_train_policy_cli_lists_and_picks_policies(filtered_dataset, tmp_path, c
     assert all(name in help_text for name in registered_policies())
     out = tmp_path / "pol"
     args = ["train-policy", str(filtered_dataset), "--out", str(out), "--max-epochs", "5", "--policy", "state_mlp"]
-    assert main(args) == 0
-    assert load_policy(out / TASK, task=TASK)[1]["policy_type"] == "state_mlp"
+    assert main([*args, "--policy-set", "hidden=32"]) == 0
+    _, config = load_policy(out / TASK, task=TASK)
+    assert config["policy_type"] == "state_mlp" and config["policy"]["hidden"] == 32
+    assert config["bc_config"]["policy_settings"] == {"hidden": 32}
     assert "Push Buttons" in capsys.readouterr().out
+    # An unknown setting is refused with the known ones listed; a pair without "=" too.
+    assert main([*args, "--policy-set", "hiden=32", "--overwrite"]) != 0
+    assert "has no settings ['hiden']" in capsys.readouterr().err
+    assert main([*args, "--policy-set", "hidden"]) != 0
+    assert "KEY=VALUE" in capsys.readouterr().err
 
 
 def test_learning_rate_schedules():

@@ -57,16 +57,16 @@ def test_the_policys_cue_turns_with_the_augmentations_yaw():
     xyz[..., 2] = table_z + 0.07 / policy.scene_half  # 7 cm above the table
     xyz[..., :2] += centre[:, None, :2]
     shift = torch.zeros(1, 3)
-    before = principal_axis_deg(policy._axis_cue(xyz, centre, shift)[0], 2, BINS)
+    before = principal_axis_deg(policy._axis_cue(xyz, centre, shift)[0][0], 2, BINS)
     yaw = torch.tensor([math.radians(35.0)])
     after = principal_axis_deg(
-        policy._axis_cue(policy._rotate_z(xyz, yaw), policy._rotate_z(centre, yaw), shift)[0], 2, BINS
+        policy._axis_cue(policy._rotate_z(xyz, yaw), policy._rotate_z(centre, yaw), shift)[0][0], 2, BINS
     )
     assert before.item() == pytest.approx(20.0, abs=0.1)
     assert after.item() == pytest.approx(55.0, abs=0.1)
     # A vertical shift moves the table with the cloud: the points stay in their slab.
     up = torch.tensor([[0.0, 0.0, 0.05]])
-    lifted = policy._axis_cue(xyz + up[:, None, :], centre + up, up)[0]
+    lifted = policy._axis_cue(xyz + up[:, None, :], centre + up, up)[0][0]
     assert principal_axis_deg(lifted, 2, BINS).item() == pytest.approx(20.0, abs=0.1)
 
 
@@ -105,8 +105,51 @@ def test_the_cue_at_the_pre_grasp_says_the_brooms_grasp_yaw(sweep_rows):
     batch = policy_batch(rows, config)
     xyz = policy.to_cube(batch["point_cloud"][..., :3].float())
     centre = policy.to_cube(batch["action"][:, :3].float())
-    axis = principal_axis_deg(policy._axis_cue(xyz, centre, torch.zeros(len(rows), 3))[0], 2, BINS).numpy()
+    axis = principal_axis_deg(policy._axis_cue(xyz, centre, torch.zeros(len(rows), 3))[0][0], 2, BINS).numpy()
     hand_x = Rotation.from_quat(batch["action"][:, 3:7].numpy()).as_matrix()[:, :, 0]
     yaw = np.degrees(np.arctan2(hand_x[:, 1], hand_x[:, 0]))
     difference = (yaw - axis + 90) % 180 - 90  # axes are mod 180 deg
     assert len(rows) == 4 and np.abs(difference).max() < 2.0
+
+
+@pytest.mark.parametrize("way", [0, 1])
+def test_the_axis_prior_turns_the_hand_onto_the_handle(sweep_rows, way):
+    """On real clouds, with only the prior of the handle's slab open (every other logit 0): the z
+    bins peak where the hand's x axis lies along the handle, given the demo's x and y angles (the
+    chain's teacher forcing), i.e. at the demo's pre-grasp within a bin or 180 deg from it (way
+    0: the broom is grasped along its handle), or 90 deg about z from it (way 1, across; a turn
+    of the world about z moves the z angle alone)."""
+    from eril.policy.data import policy_batch
+
+    config = RVTConfig(
+        descriptions=["sweep"],
+        num_variations=1,
+        axis_cue_slabs_m=EDGES,
+        axis_cue_prior=True,
+        augment_yaw_deg=0.0,
+        augment_translation_m=0.0,
+        stage2_noise_m=0.0,  # stage 2 at the expert's point, so the cue is the handle's
+    )
+    policy = RVTPolicy(config).train()
+    with torch.no_grad():
+        last = policy.action_head[-1]
+        last.weight.zero_()
+        last.bias.zero_()
+        last.bias[-policy.axis_prior_gates :].view(4, 2)[2, way] = 20.0  # slab 5-12 cm, this way
+    batch = policy_batch(sweep_rows[0], config)
+    with torch.no_grad():
+        extras = policy(batch).extras
+    z = extras["rotation_logits"][:, 2].argmax(-1)
+    target = extras["rotation_bins"][:, 2]
+    bins = config.rotation_bins
+    offsets = [0, bins // 2] if way == 0 else [bins // 4, -bins // 4]  # either end of the axis
+    miss = torch.stack([(z - target - o + bins // 2) % bins - bins // 2 for o in offsets]).abs().amin(0)
+    assert len(target) == 4 and miss.max().item() <= 1, (z, target)
+
+
+def test_the_axis_prior_needs_the_cue():
+    with pytest.raises(PolicyConfigError, match="axis_cue_prior"):
+        RVTConfig(axis_cue_prior=True)
+    policy = RVTPolicy(RVTConfig(descriptions=["a"], num_variations=1, axis_cue_slabs_m=EDGES, axis_cue_prior=True))
+    assert policy.axis_prior_gates == 4 * 2
+    assert policy.action_head[-1].bias[-8:].abs().max().item() == 0.0  # starts with no prior

@@ -101,6 +101,11 @@ class RVTConfig(PolicyConfig):
     # instead of 7.6 but success did not move (-1.9 points [-4.5, +0.7], paired; README,
     # 2026-12-23 evening).
     axis_cue_slabs_m: list[float] = field(default_factory=list)
+    # With the cue: also add to the z angle's logits von Mises bumps where the hand's x axis lies
+    # along each slab's axis (or across it), given the x and y angles chosen before z, gated per
+    # slab and way by the head (as the keep-angle prior; concentration ``keep_angle_kappa``). As a
+    # feature alone the cue moved sweep's grasp from 7.6 to 5.2 deg where it holds 0.5 deg.
+    axis_cue_prior: bool = False
     axis_cue_sigma_m: float = 0.06
     axis_cue_bins: int = 36
     axis_cue_kappa: float = 10.0
@@ -134,6 +139,8 @@ class RVTConfig(PolicyConfig):
         edges = self.axis_cue_slabs_m
         if edges and (len(edges) < 2 or any(b <= a for a, b in zip(edges[:-1], edges[1:], strict=True))):
             raise PolicyConfigError(f"axis_cue_slabs_m: at least 2 increasing heights (m) or none, got {edges}")
+        if self.axis_cue_prior and not (edges and self.hand_rotation):
+            raise PolicyConfigError("axis_cue_prior turns the hand: it needs axis_cue_slabs_m and hand_rotation")
         if edges and (self.axis_cue_sigma_m <= 0 or self.axis_cue_bins < 1):
             raise PolicyConfigError("axis_cue_sigma_m must be positive and axis_cue_bins at least 1")
         if len(self.scene_low) != 3 or len(self.scene_high) != 3:

@@ -75,7 +75,7 @@ from torch import nn
 from eril.geometry import axis_quat, euler_xyz_to_quat, matrix_to_euler_xyz, quat_multiply, quat_xyzw_to_matrix
 from eril.policy.base import KeyframePolicy, PolicyOutput
 from eril.policy.rvt.configuration_rvt import RVTConfig
-from eril.policy.rvt.object_axis import axis_cue_size, object_axis_cue
+from eril.policy.rvt.object_axis import axis_cue_size, object_axis_cue, slab_axes
 from eril.policy.rvt.render import (
     decode_position,
     render_views,
@@ -84,6 +84,11 @@ from eril.policy.rvt.render import (
     zoom_maps,
 )
 from eril.policy.rvt.rotation import RotationChain, euler_bins, frame_offset
+
+# The axis prior's ways to hold an elongated object [rad]: the hand's x axis along it (the
+# stick in reach_and_drag, the broom's handle in sweep: both within 0.5 deg of the demos'
+# yaw), and across it.
+AXIS_PRIOR_WAYS = (0.0, math.pi / 2)
 
 # What a pretrained vision-language model would bring for colours, which we cannot download: the
 # sRGB of common colour names (the web colours, and the colour wheel's tertiary hues for azure,
@@ -236,6 +241,9 @@ class RVTPolicy(KeyframePolicy):
         if config.axis_cue_slabs_m:
             pooled += axis_cue_size(len(config.axis_cue_slabs_m) - 1, config.axis_cue_bins)
         gates = 3 if config.hand_rotation else 0  # per Euler axis: how much to keep the hand's angle
+        # per slab and way (the hand's x along the object's axis or across it): how much to turn
+        # the hand about z onto it
+        gates += self.axis_prior_gates
         self.action_head = nn.Sequential(
             nn.Linear(pooled, 2 * w), nn.GELU(), nn.Linear(2 * w, 3 * config.rotation_bins + 2 + gates)
         )
@@ -245,6 +253,11 @@ class RVTPolicy(KeyframePolicy):
             nn.init.zeros_(last.bias[-gates:])
         if config.rotation_chain:  # y's bins given x's, z's given both (see the rotation module)
             self.rotation_chain = RotationChain(2 * w, w, config.rotation_bins)
+
+    @property
+    def axis_prior_gates(self) -> int:
+        config = self.config
+        return len(AXIS_PRIOR_WAYS) * (len(config.axis_cue_slabs_m) - 1) if config.axis_cue_prior else 0
 
     # ------------------------------------------------------------------ geometry
     def to_cube(self, xyz: torch.Tensor) -> torch.Tensor:
@@ -318,9 +331,8 @@ class RVTPolicy(KeyframePolicy):
         # Rotation and flags from stage 2: features under each view's heatmap, and max-pooled tokens.
         probs = log_probs2.exp().reshape(b * 3, 1, s * s)
         at_action = (probs * y0.flatten(2)).sum(-1).reshape(b, -1)
-        features = torch.cat(
-            [at_action, tokens.amax(dim=2).reshape(b, -1), *hand, *self._axis_cue(xyz, centre, shift)], dim=-1
-        )
+        cue, axes = self._axis_cue(xyz, centre, shift)
+        features = torch.cat([at_action, tokens.amax(dim=2).reshape(b, -1), *hand, *cue], dim=-1)
         hidden = self.action_head[1](self.action_head[0](features))
         head = self.action_head[2](hidden)
         nbins = config.rotation_bins
@@ -333,7 +345,7 @@ class RVTPolicy(KeyframePolicy):
             # and z angles are split arbitrarily and swing with tiny turns: fade their bumps out
             # there (cos^2 pitch).
             fade = torch.cos(hand_angles[:, 1]) ** 2
-            gates = head[:, 3 * nbins + 2 :] * torch.stack([fade, torch.ones_like(fade), fade], dim=-1)
+            gates = head[:, 3 * nbins + 2 : 3 * nbins + 5] * torch.stack([fade, torch.ones_like(fade), fade], dim=-1)
             rotation_logits = rotation_logits + gates[..., None] * config.keep_angle_kappa * bump
         # The expert's bins in the augmented frame: the loss's targets, and in training what the
         # chain conditions on (teacher forcing).
@@ -343,6 +355,15 @@ class RVTPolicy(KeyframePolicy):
             target_bins = euler_bins(self._to_bin_frame(target), nbins)
         if config.rotation_chain:
             rotation_logits = self.rotation_chain(hidden, rotation_logits, target_bins if self.training else None)
+        if config.axis_cue_prior:  # on z, given x and y (the expert's in training, as the chain's)
+            if self.training and target_bins is not None:
+                xy_angles = self._bin_centres()[target_bins[:, :2]]
+            else:
+                xy_angles = self._circular_angles(rotation_logits)[:, :2]
+            bump, weight = self._axis_prior(xy_angles.detach(), *axes)  # (B, P, bins), (B, P)
+            gates = head[:, 3 * nbins + 5 :] * weight
+            z = rotation_logits[:, 2] + config.keep_angle_kappa * (gates[..., None] * bump).sum(1)
+            rotation_logits = torch.stack([rotation_logits[:, 0], rotation_logits[:, 1], z], dim=1)
 
         # Back from the augmented cube to the world: undo the shift, then the yaw.
         position = self.from_cube(self._rotate_z(centre + fine / zoom - shift, -yaw))
@@ -364,11 +385,14 @@ class RVTPolicy(KeyframePolicy):
             },
         )
 
-    def _axis_cue(self, xyz: torch.Tensor, centre: torch.Tensor, shift: torch.Tensor) -> list[torch.Tensor]:
-        """The object-axis cue around stage 2's point (none if off), from the augmented cube's cloud."""
+    def _axis_cue(
+        self, xyz: torch.Tensor, centre: torch.Tensor, shift: torch.Tensor
+    ) -> tuple[list[torch.Tensor], tuple[torch.Tensor, ...]]:
+        """The object-axis cue around stage 2's point (none if off), from the augmented cube's
+        cloud, and each slab's axis (2 theta [rad], anisotropy r; (B, S) each) for the prior."""
         config = self.config
         if not config.axis_cue_slabs_m:
-            return []
+            return [], ()
         half = self.scene_half
         table = (config.table_top_z - self.scene_centre[2]) / half + shift[:, 2]  # cube units
         height = (xyz[..., 2] - table[:, None]) * half  # m
@@ -376,7 +400,41 @@ class RVTPolicy(KeyframePolicy):
         cue = object_axis_cue(
             xy, height, config.axis_cue_slabs_m, config.axis_cue_sigma_m, config.axis_cue_bins, config.axis_cue_kappa
         )
-        return [cue]
+        if not config.axis_cue_prior:
+            return [cue], ()
+        two_theta, r, _ = slab_axes(xy, height, config.axis_cue_slabs_m, config.axis_cue_sigma_m)
+        return [cue], (two_theta, r)
+
+    @torch.no_grad()
+    def _axis_prior(
+        self, xy_angles: torch.Tensor, two_theta: torch.Tensor, r: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Von Mises bumps on the z angle's bins where the hand's x axis lies along each slab's
+        object axis (or across it: :data:`AXIS_PRIOR_WAYS`), at either end of it.
+
+        ``xy_angles`` (B, 2) [rad]: the x and y Euler angles of the bins' frame already chosen
+        (the rotation is decoded as a chain: z last). With them the z angle c that puts the
+        hand's x axis at yaw psi is psi - yaw(Ry(b) Rx(a) C^-1 e_x): a turn of the world about z
+        moves c alone. An axis has two ends and the cloud does not say which one the demos
+        take (sweep's broom: the brush's end; the nearer one to the hand in 2 of 4 demos), so
+        each bump has two peaks, 180 deg apart, (cos 2(phi - c) - 1) / 4 (as wide as the
+        keep-angle prior's), and the head's own z logits choose between them. Returns the
+        log-bumps (B, P, bins) (P = slabs x ways) and their weights (B, P): the slab's
+        anisotropy r times how horizontal the hand's x axis is (its yaw means nothing when
+        vertical)."""
+        b, slabs = r.shape
+        ways = torch.tensor(AXIS_PRIOR_WAYS, device=r.device)
+        psi = two_theta[..., None] / 2 + ways  # (B, S, W)
+        # The hand's x axis in the bins' frame (C^-1 e_x), then turned by the chosen x and y angles.
+        offset = self.rotation_offset
+        inverse = torch.cat([-offset[:3], offset[3:]])
+        hand_x_in_bins = quat_xyzw_to_matrix(inverse)[:, 0]
+        tilt = quat_multiply(axis_quat(xy_angles[:, 1], 1), axis_quat(xy_angles[:, 0], 0))  # Ry(b) Rx(a)
+        v = quat_xyzw_to_matrix(tilt) @ hand_x_in_bins  # (B, 3)
+        c = psi - torch.atan2(v[:, 1], v[:, 0])[:, None, None]
+        bump = (torch.cos(2 * (self._bin_centres() - c.reshape(b, -1, 1))) - 1.0) / 4  # (B, P, bins)
+        weight = r[..., None] * v[:, :2].norm(dim=-1)[:, None, None]
+        return bump, weight.expand(b, slabs, len(ways)).reshape(b, -1)
 
     def _colour_prototypes(self, variation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Per sample and clause: the weighted RGB prototype of its words (B, C, 3), and whether

@@ -29,16 +29,12 @@ def axis_cue_size(slabs: int, bins: int) -> int:
     return slabs * (bins + 3)
 
 
-def object_axis_cue(
-    xy: torch.Tensor,
-    height_m: torch.Tensor,
-    slab_edges_m: list[float],
-    sigma: float,
-    bins: int,
-    kappa: float,
-) -> torch.Tensor:
+def slab_axes(
+    xy: torch.Tensor, height_m: torch.Tensor, slab_edges_m: list[float], sigma: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(B, N, 2) xy around the point (any unit; ``sigma`` in the same), (B, N) heights above the
-    table [m] -> (B, slabs x (bins + 3)) features (see the module docstring).
+    table [m] -> per slab (B, S): twice the axis angle 2 theta [rad], the anisotropy r in [0, 1]
+    and the slab's mass [points].
 
     ``slab_edges_m`` are increasing heights [m]: slab i holds the points with
     edges[i] <= height < edges[i + 1].
@@ -57,7 +53,20 @@ def object_axis_cue(
     a, b = cxx - cyy, 2 * cxy
     # r is the eigenvalues' (l1 - l2) / (l1 + l2); a slab with a point or two says nothing.
     r = torch.sqrt(a**2 + b**2 + 1e-12) / (cxx + cyy + 1e-9) * (mass / (mass + 2.0))
-    two_theta = torch.atan2(b, a)  # (B, S)
+    return torch.atan2(b, a), r, mass
+
+
+def object_axis_cue(
+    xy: torch.Tensor,
+    height_m: torch.Tensor,
+    slab_edges_m: list[float],
+    sigma: float,
+    bins: int,
+    kappa: float,
+) -> torch.Tensor:
+    """(B, N, 2) xy around the point, (B, N) heights above the table [m] -> (B, slabs x (bins +
+    3)) features (see the module docstring and :func:`slab_axes`)."""
+    two_theta, r, mass = slab_axes(xy, height_m, slab_edges_m, sigma)
     centres = torch.arange(bins, dtype=xy.dtype, device=xy.device) * (2 * math.pi / bins)  # 2 c_j
     code = r[..., None] * torch.exp(kappa * (torch.cos(two_theta[..., None] - centres) - 1.0))
     parts = [code, (r * torch.cos(two_theta))[..., None], (r * torch.sin(two_theta))[..., None]]
