@@ -277,6 +277,27 @@ def test_the_rotation_chain_conditions_on_the_experts_bins_in_training_only(trai
     assert not torch.allclose(train_logits[0][:, 1:], train_logits[1][:, 1:])
 
 
+@pytest.mark.parametrize("detached", [False, True])
+def test_the_heads_losses_reach_the_heatmaps_only_when_not_detached(trained, detached):
+    """head_pool_detached: the rotation loss moves stage 2's heatmap layer only through the
+    pooling, which the option cuts; the decoded position stays differentiable."""
+    _, rows, policy, _ = trained
+    policy = copy.deepcopy(policy).train()
+    policy.config.head_pool_detached = detached
+    batch = policy_batch(expert_rows(rows).iloc[:8], policy.config)
+    output = policy(batch)
+    n = policy.config.rotation_bins
+    rotation = torch.nn.functional.cross_entropy(
+        output.extras["rotation_logits"].reshape(-1, n), output.extras["rotation_bins"].reshape(-1)
+    )
+    weight = policy.stage2.heatmap.weight
+    (from_rotation,) = torch.autograd.grad(rotation, weight, retain_graph=True, allow_unused=True)
+    (from_position,) = torch.autograd.grad(output.position.sum(), weight)
+    reaches = from_rotation is not None and from_rotation.abs().max().item() > 0.0
+    assert reaches != detached
+    assert from_position.abs().max().item() > 0.0
+
+
 def test_energy_gradient_reaches_the_pixels_network(trained):
     frame, rows, policy, _ = trained
     predictor = train_predictor(

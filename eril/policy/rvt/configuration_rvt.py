@@ -110,6 +110,10 @@ class RVTConfig(PolicyConfig):
     axis_cue_bins: int = 36
     axis_cue_kappa: float = 10.0
     table_top_z: float = TABLE_TOP_Z  # m
+    # The head pools stage 2's features under its heatmaps; detached, the rotation and flag
+    # losses cannot reshape the heatmaps to suit the head (RVT-2 pools at one point, which
+    # carries no gradient). The decoded position stays differentiable either way.
+    head_pool_detached: bool = False
     heatmap_sigma_px: float = 1.5
     # Decoding: softmax over a (2w + 1)^3 window of voxels around the heatmaps' joint argmax, and a
     # circular expectation over +-w rotation bins around the argmax bin (differentiable in both).

@@ -330,6 +330,8 @@ class RVTPolicy(KeyframePolicy):
 
         # Rotation and flags from stage 2: features under each view's heatmap, and max-pooled tokens.
         probs = log_probs2.exp().reshape(b * 3, 1, s * s)
+        if config.head_pool_detached:  # the head's losses do not move the heatmaps (RVT-2 pools at a point)
+            probs = probs.detach()
         at_action = (probs * y0.flatten(2)).sum(-1).reshape(b, -1)
         cue, axes = self._axis_cue(xyz, centre, shift)
         features = torch.cat([at_action, tokens.amax(dim=2).reshape(b, -1), *hand, *cue], dim=-1)
