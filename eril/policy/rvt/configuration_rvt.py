@@ -105,6 +105,9 @@ class RVTConfig(PolicyConfig):
     # along each slab's axis (or across it), given the x and y angles chosen before z, gated per
     # slab and way by the head (as the keep-angle prior; concentration ``keep_angle_kappa``). As a
     # feature alone the cue moved sweep's grasp from 7.6 to 5.2 deg where it holds 0.5 deg.
+    # Off: trained on all 12 tasks it read the first grasp's yaw well (reach_and_drag 9.9 -> 4.0
+    # deg offline) but made training unstable (loss spikes of 2-5x) and lost success (-8.8
+    # points [-13.2, -4.3] on 4 tasks, paired; README, 2026-12-23 night).
     axis_cue_prior: bool = False
     axis_cue_sigma_m: float = 0.06
     axis_cue_bins: int = 36

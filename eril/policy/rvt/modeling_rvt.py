@@ -87,7 +87,9 @@ from eril.policy.rvt.rotation import RotationChain, euler_bins, frame_offset
 
 # The axis prior's ways to hold an elongated object [rad]: the hand's x axis along it (the
 # stick in reach_and_drag, the broom's handle in sweep: both within 0.5 deg of the demos'
-# yaw), and across it.
+# yaw), and across it. With two-peaked bumps (period 180 deg) across is along negated plus a
+# constant, so one gate would do: the measured model's two gates came out exactly opposite.
+# Kept so that its checkpoint (README, 2026-12-23 night) loads.
 AXIS_PRIOR_WAYS = (0.0, math.pi / 2)
 
 # What a pretrained vision-language model would bring for colours, which we cannot download: the
