@@ -75,7 +75,7 @@ from torch import nn
 from eril.geometry import axis_quat, euler_xyz_to_quat, matrix_to_euler_xyz, quat_multiply, quat_xyzw_to_matrix
 from eril.policy.base import KeyframePolicy, PolicyOutput
 from eril.policy.rvt.configuration_rvt import RVTConfig
-from eril.policy.rvt.object_axis import axis_cue_size, object_axis_cue, slab_axes
+from eril.policy.rvt.object_axis import axis_cue_size, axis_features, slab_axes
 from eril.policy.rvt.render import (
     decode_position,
     render_views,
@@ -401,13 +401,9 @@ class RVTPolicy(KeyframePolicy):
         table = (config.table_top_z - self.scene_centre[2]) / half + shift[:, 2]  # cube units
         height = (xyz[..., 2] - table[:, None]) * half  # m
         xy = (xyz[..., :2] - centre.detach()[:, None, :2]) * half  # m
-        cue = object_axis_cue(
-            xy, height, config.axis_cue_slabs_m, config.axis_cue_sigma_m, config.axis_cue_bins, config.axis_cue_kappa
-        )
-        if not config.axis_cue_prior:
-            return [cue], ()
-        two_theta, r, _ = slab_axes(xy, height, config.axis_cue_slabs_m, config.axis_cue_sigma_m)
-        return [cue], (two_theta, r)
+        two_theta, r, mass = slab_axes(xy, height, config.axis_cue_slabs_m, config.axis_cue_sigma_m)
+        cue = axis_features(two_theta, r, mass, config.axis_cue_bins, config.axis_cue_kappa)
+        return [cue], ((two_theta, r) if config.axis_cue_prior else ())
 
     @torch.no_grad()
     def _axis_prior(

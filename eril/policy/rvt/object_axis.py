@@ -66,12 +66,19 @@ def object_axis_cue(
 ) -> torch.Tensor:
     """(B, N, 2) xy around the point, (B, N) heights above the table [m] -> (B, slabs x (bins +
     3)) features (see the module docstring and :func:`slab_axes`)."""
-    two_theta, r, mass = slab_axes(xy, height_m, slab_edges_m, sigma)
-    centres = torch.arange(bins, dtype=xy.dtype, device=xy.device) * (2 * math.pi / bins)  # 2 c_j
+    return axis_features(*slab_axes(xy, height_m, slab_edges_m, sigma), bins, kappa)
+
+
+def axis_features(
+    two_theta: torch.Tensor, r: torch.Tensor, mass: torch.Tensor, bins: int, kappa: float
+) -> torch.Tensor:
+    """:func:`slab_axes`' (B, S) outputs -> (B, S x (bins + 3)) features: the population code, r cos
+    2 theta, r sin 2 theta and log(1 + mass) per slab."""
+    centres = torch.arange(bins, dtype=r.dtype, device=r.device) * (2 * math.pi / bins)  # 2 c_j
     code = r[..., None] * torch.exp(kappa * (torch.cos(two_theta[..., None] - centres) - 1.0))
     parts = [code, (r * torch.cos(two_theta))[..., None], (r * torch.sin(two_theta))[..., None]]
     parts.append(torch.log1p(mass)[..., None])
-    return torch.cat(parts, dim=-1).reshape(xy.shape[0], -1)
+    return torch.cat(parts, dim=-1).reshape(r.shape[0], -1)
 
 
 def principal_axis_deg(features: torch.Tensor, slab: int, bins: int) -> torch.Tensor:
