@@ -64,7 +64,8 @@ class CollectConfig:
     counterfactuals: int = 0  # perturbed actions executed from each key action's state (eril.data.counterfactuals)
     # Also store, after each flag-keeping perturbed execution, the expert's next key action from
     # the state it reached (recovery rows, eril.data.counterfactuals): noise injection for
-    # behaviour cloning at no extra simulation. Needs counterfactuals.
+    # behaviour cloning at no extra simulation. Needs counterfactuals. With point_cloud, each row
+    # also holds the cloud fused in the state it reached (one more render of the cloud cameras).
     recovery: bool = False
     # Constants of the energy measures, {measure: {field: values}} (eril.measures), e.g. the
     # assumed motor constants of copper_loss; empty: the documented defaults.
@@ -294,6 +295,10 @@ def collect_shard(job: tuple[CollectConfig, str, int, int]) -> Shard:
                 shots.clear()
                 fused.clear()
 
+            def cloud_now() -> tuple[int, bytes]:  # in the state a perturbed execution reached
+                frames = [rig.render(runner.sim.data, cam) for cam in CLOUD_CAMERAS]
+                return config.point_cloud, encode_cloud(fuse_point_cloud(frames, config.point_cloud))
+
             on_attempt, before_action = new_attempt, (snap if rig is not None else None)
             recorder = None
             if config.counterfactuals:
@@ -317,6 +322,7 @@ def collect_shard(job: tuple[CollectConfig, str, int, int]) -> Shard:
                     seed,
                     measure_params=params,
                     recovery=recovery if record.success else None,  # only where the expert's labels are good
+                    recovery_cloud=cloud_now if config.point_cloud else None,
                 )
                 for name, values in extra.items():
                     rows[name].extend(values)

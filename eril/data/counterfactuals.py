@@ -146,6 +146,7 @@ def counterfactual_rows(
     config: PerturbationConfig | None = None,
     measure_params: dict | None = None,
     recovery: dict[str, list] | None = None,
+    recovery_cloud: Callable[[], tuple[int, bytes]] | None = None,
 ) -> dict[str, list]:
     """Rows (columns of the key-action schema) of the counterfactuals of one recorded demo.
 
@@ -153,7 +154,8 @@ def counterfactual_rows(
     ``seed`` is the episode's seed. 1 + ``n_perturbed`` rows per key action (see the module
     docstring), each labelled with every energy measure (:mod:`eril.measures`, constants
     ``measure_params``). The simulator is left in the state after the last execution.
-    ``recovery`` (columns of the recovery schema): the recovery rows are appended to it.
+    ``recovery`` (columns of the recovery schema): the recovery rows are appended to it, each
+    with ``recovery_cloud()`` (points, encoded cloud) fused in the state it reached, if given.
     """
     if len(snapshots) < len(record.key_actions):
         raise ValueError(f"{len(snapshots)} snapshots for {len(record.key_actions)} key actions: record them all")
@@ -179,7 +181,7 @@ def counterfactual_rows(
                 labels = measures.invalid_labels()
                 motion_len, steps, collided, motion = float("nan"), 0, False, "invalid"
             if recovery is not None and j > 0 and motion != "invalid" and not delta[6:].any():
-                _append_recovery(recovery, runner, record, snapshots, ka.k, delta, episode, seed)
+                _append_recovery(recovery, runner, record, snapshots, ka.k, delta, episode, seed, recovery_cloud)
             values = {
                 "task": record.task,
                 "variation": record.variation,
@@ -214,6 +216,7 @@ def _append_recovery(
     delta: np.ndarray,
     episode: int,
     seed: int,
+    cloud: Callable[[], tuple[int, bytes]] | None = None,
 ) -> None:
     """The recovery row after the perturbed execution of key action ``k`` just run (see the module
     docstring), if it qualifies: a next key action, the task not solved, the same body in the hand."""
@@ -228,6 +231,7 @@ def _append_recovery(
     except Exception:  # a waypoint the script cannot compute from this state: no label, not a failure
         return
     following = record.key_actions[k + 1]
+    n_points, points = cloud() if cloud is not None else (None, None)
     values = {
         "task": record.task,
         "variation": record.variation,
@@ -239,6 +243,8 @@ def _append_recovery(
         "observation.task_state": task.low_dim_state(sim).tolist(),
         "action": [*np.asarray(position, float), *np.asarray(quaternion, float), *following.action[7:9]],
         "perturbation": delta.tolist(),
+        "n_points": n_points,
+        "points": points,
     }
     for name in rows:
         rows[name].append(values[name])

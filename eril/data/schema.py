@@ -123,6 +123,8 @@ CLOUD_SCHEMA = pa.schema(
 # Recovery rows (``eril collect --counterfactuals K --recovery``, eril.data.counterfactuals): the
 # state after a perturbed execution of demo key action k - 1 and the expert's key action k from
 # there. Behaviour cloning may imitate them; they carry no work label (nothing executed them).
+# Collected with --point-cloud N, each also holds the cloud fused in the state it reached (a
+# visual policy's input there; the clouds table's is the demo's state); else those two are null.
 RECOVERY_SCHEMA = pa.schema(
     [
         ("task", pa.string()),
@@ -135,8 +137,12 @@ RECOVERY_SCHEMA = pa.schema(
         ("observation.task_state", pa.list_(pa.float64())),
         ("action", pa.list_(pa.float64(), ACTION_DIM)),
         ("perturbation", pa.list_(pa.float64(), PERTURBATION_DIM)),  # of key action k - 1
+        ("n_points", pa.int32()),
+        ("points", pa.binary()),  # as the clouds table's
     ]
 )
+# Datasets collected before recovery rows held clouds lack these columns: read as null.
+RECOVERY_CLOUD_COLUMNS = ("n_points", "points")
 
 
 class DatasetError(ErilError):

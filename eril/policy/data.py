@@ -28,9 +28,13 @@ def expert_rows(rows: pd.DataFrame) -> pd.DataFrame:
 
 def with_recovery(rows: pd.DataFrame, dataset: str | Path | None, task: str) -> pd.DataFrame:
     """``rows`` (one task's expert key actions) and the dataset's recovery rows of the same demos
-    (eril.data.counterfactuals): the expert's next key action from states a perturbed one reached."""
+    (eril.data.counterfactuals): the expert's next key action from states a perturbed one reached.
+
+    If ``rows`` carry point clouds (:func:`attach_clouds` first), each recovery row gets its own,
+    fused in the state it reached: never its demo row's, which shows another state."""
     from eril.data.dataset import load_recovery
     from eril.data.schema import DatasetError
+    from eril.sim.point_cloud import decode_cloud
 
     if dataset is None:
         raise ErilError("imitating recovery rows needs the dataset they are in")
@@ -42,6 +46,20 @@ def with_recovery(rows: pd.DataFrame, dataset: str | Path | None, task: str) -> 
             "collect the dataset so, or train without --recovery"
         ) from None
     extra = extra[extra["episode"].isin(rows["episode"].unique())].assign(episode_success=True, counterfactual=False)
+    if CLOUD_COLUMN in rows.columns:
+        sizes = set(extra["n_points"].dropna().astype(int))
+        if extra["points"].isna().any() or len(sizes) > 1:
+            raise ErilError(
+                f"{dataset}: the recovery rows of {task} do not all hold a point cloud, and the policy reads "
+                "them; collect with `eril collect --point-cloud N --counterfactuals K --recovery`"
+            )
+        demo_points = len(decode_cloud(rows[CLOUD_COLUMN].iloc[0])) if len(rows) else None
+        if sizes and demo_points is not None and sizes != {demo_points}:
+            raise ErilError(
+                f"{dataset}: the recovery rows of {task} hold clouds of {sizes.pop()} points, its demo rows "
+                f"{demo_points}: collect both with one `--point-cloud N`"
+            )
+        extra = extra.rename(columns={"points": CLOUD_COLUMN})
     return pd.concat([rows, extra], ignore_index=True, join="inner")
 
 

@@ -23,7 +23,7 @@ import torch
 
 from eril.errors import ErilError
 from eril.policy.checkpoint import save_policy
-from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows
+from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows, with_recovery
 from eril.policy.factory import make_policy
 from eril.policy.train import (
     BCConfig,
@@ -41,13 +41,18 @@ from eril.resume import check_or_retrain, frame_fingerprint
 TASK_BUFFERS = ("instruction_bag", "clause_words", "demo_length")
 
 
-def joint_rows(frame: pd.DataFrame, task_configs: dict, dataset) -> tuple[pd.DataFrame, dict[str, int]]:
-    """Every task's expert rows with a joint variation index; returns (rows, first joint index per task)."""
+def joint_rows(
+    frame: pd.DataFrame, task_configs: dict, dataset, recovery: bool = False
+) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Every task's expert rows (and its recovery rows, with ``recovery``) with a joint variation
+    index; returns (rows, first joint index per task)."""
     parts, offsets, offset = [], {}, 0
     for task, config in task_configs.items():
         rows = expert_rows(frame[frame["task"] == task])
         if config.point_cloud_points:
             rows = attach_clouds(rows, dataset, config)
+        if recovery:
+            rows = with_recovery(rows, dataset, task)
         parts.append(rows.assign(task_variation=rows["variation"] + offset))
         offsets[task] = offset
         offset += config.num_variations
@@ -68,12 +73,12 @@ def train_multitask_policies(
     training record per task."""
     out = Path(out)
     config = with_policy_defaults(config)
-    if config.recovery:
-        raise ErilError(f"the {config.policy} policy trains on images or clouds, which recovery rows do not hold")
     task_configs = {task: policy_config_for(task, info["tasks"][task], config) for task in tasks}
     if any(c.point_cloud_points for c in task_configs.values()) and dataset is None:
         raise ErilError(f"the {config.policy} policy reads point clouds: pass the dataset they are in")
-    rows, offsets = joint_rows(frame, task_configs, dataset)
+    if config.recovery and any(c.cameras for c in task_configs.values()):
+        raise ErilError(f"recovery rows hold no camera images: the {config.policy} policy cannot imitate them")
+    rows, offsets = joint_rows(frame, task_configs, dataset, config.recovery)
     columns = ["task", "episode", "k", "variation", "observation.state", "action"]
     columns += [CLOUD_COLUMN] if CLOUD_COLUMN in rows.columns else []
     shared = {

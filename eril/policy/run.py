@@ -79,15 +79,15 @@ def train_task_policy(
     rows = expert_rows(frame[frame["task"] == task])
     columns = ["episode", "k", "variation", "observation.state", "observation.task_state", "action"]
     policy_config = policy_config_for(task, task_info, config)
-    if config.recovery:
-        if policy_config.point_cloud_points or policy_config.cameras:
-            raise ErilError(f"recovery rows hold no images or clouds: the {config.policy} policy cannot imitate them")
-        rows = with_recovery(rows, dataset, task)
+    if config.recovery and policy_config.cameras:
+        raise ErilError(f"recovery rows hold no camera images: the {config.policy} policy cannot imitate them")
     if policy_config.point_cloud_points:  # a visual policy: its clouds are part of its inputs' identity
         if dataset is None:
             raise ErilError(f"the {config.policy} policy reads point clouds: pass the dataset they are in")
         rows = attach_clouds(rows, dataset, policy_config)
         columns.append(CLOUD_COLUMN)
+    if config.recovery:  # after the demo rows' clouds: each recovery row brings the cloud of its own state
+        rows = with_recovery(rows, dataset, task)
     # The resolved policy configuration (defaults included, as the checkpoint stores it) is part of
     # the key: a checkpoint made when a policy default was different is not silently kept.
     expected = {

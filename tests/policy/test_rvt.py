@@ -13,7 +13,7 @@ from eril.data.schema import read_info
 from eril.finetune.energy import energy_loss
 from eril.finetune.finetune import FinetuneConfig, finetune_policy
 from eril.geometry import euler_xyz_to_quat, matrix_to_euler_xyz
-from eril.policy.data import attach_clouds, expert_rows, policy_batch
+from eril.policy.data import CLOUD_COLUMN, attach_clouds, expert_rows, policy_batch, with_recovery
 from eril.policy.factory import make_policy
 from eril.policy.rvt.configuration_rvt import RVTConfig
 from eril.policy.rvt.modeling_rvt import COLOUR_NAMES, instruction_tokens, instruction_words, token_bin
@@ -456,3 +456,44 @@ def test_a_checkpoint_saved_before_the_bins_frame_offset_loads_in_rvts_frame(tra
     assert torch.equal(old.rotation_offset, torch.tensor([0.0, 0.0, 0.0, 1.0]))
     with pytest.raises(ResumeError, match="rotation_frame_x"):
         check_or_retrain(tmp_path, expected, added=added_policy_settings(policy.config))
+
+
+def test_recovery_rows_bring_the_cloud_of_their_own_state_into_multitask_training(tmp_path):
+    """Collected with --point-cloud, a recovery row holds the cloud fused in the state a perturbed
+    execution reached (not its demo row's), and the visual policy imitates it through --recovery."""
+    from eril.data.collect import CollectConfig, collect
+    from eril.data.dataset import load_clouds, load_recovery
+    from eril.policy.multitask import joint_rows, train_multitask_policies
+    from eril.sim.point_cloud import decode_cloud
+
+    out = tmp_path / "rec"
+    collect(
+        CollectConfig(tasks=[TASK], demos=3, out=str(out), seed=4, point_cloud=256, counterfactuals=1, recovery=True),
+        command="test",
+    )
+    recovery = load_recovery(out, [TASK])
+    assert len(recovery) > 0 and (recovery["n_points"] == 256).all()
+    demo = load_clouds(out, [TASK]).set_index(["episode", "k"])["points"]
+    for _, row in recovery.iterrows():
+        mine, theirs = decode_cloud(row["points"]), decode_cloud(demo[(row["episode"], row["k"])])
+        assert mine.shape == (256, 6) and not np.array_equal(mine, theirs)  # another state, another cloud
+
+    frame = load_key_actions(out)
+    info = read_info(out)
+    config = BCConfig(policy="rvt", policy_settings={"point_cloud_points": 256}, max_epochs=1, patience=1,
+                      batch_size=16, recovery=True)  # fmt: skip
+    task_config = policy_config_for(TASK, info["tasks"][TASK], config)
+    plain, _ = joint_rows(frame, {TASK: task_config}, out)
+    both, _ = joint_rows(frame, {TASK: task_config}, out, recovery=True)
+    assert len(both) == len(plain) + len(recovery)
+    assert list(both[CLOUD_COLUMN].iloc[len(plain) :]) == list(recovery["points"])
+    record = train_multitask_policies(frame, info, [TASK], tmp_path / "policy", config, dataset=out)[TASK]
+    assert len(record["history"]["val_loss"]) == 1
+    # A cloud-less dataset's recovery rows cannot feed a visual policy: refused, saying how to collect.
+    bare = tmp_path / "bare"
+    collect(CollectConfig(tasks=[TASK], demos=2, out=str(bare), seed=4, counterfactuals=1, recovery=True), command="t")
+    assert load_recovery(bare, [TASK])["points"].isna().all()
+    from eril.errors import ErilError
+
+    with pytest.raises(ErilError, match="do not all hold a point cloud.*--point-cloud N"):
+        with_recovery(plain, bare, TASK)
