@@ -483,7 +483,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--recovery",
         action="store_true",
         help="with --counterfactuals: also store the expert's next key action from every state a perturbed "
-        "action reached (recovery rows, for behaviour cloning: eril train-policy --recovery)",
+        "action reached (recovery rows, for behaviour cloning: eril train-policy --recovery); with "
+        "--point-cloud N each also holds the cloud of the state it reached, for the visual policy",
     )
     col.add_argument(
         "--measure-params",
@@ -586,7 +587,8 @@ def build_parser() -> argparse.ArgumentParser:
     tpol.add_argument(
         "--recovery",
         action="store_true",
-        help="also imitate the dataset's recovery rows (collected with --counterfactuals K --recovery)",
+        help="also imitate the dataset's recovery rows (collected with --counterfactuals K --recovery; "
+        "for the rvt policy, with --point-cloud N too)",
     )
     tpol.add_argument(
         "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"

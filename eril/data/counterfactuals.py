@@ -36,7 +36,12 @@ from there (the task's waypoint evaluated in that state; the demo's flags). This
 injection for behaviour cloning (DART, Laskey et al. 2017) at no extra simulation: the demos alone
 reach every key action from the expert's own previous one, so a frame tied to the TCP ("12 cm
 down from here") and one tied to the target ("2 mm above the jar's neck") explain them equally,
-and part only in a rollout, where the previous action was off.
+and part only in a rollout, where the previous action was off. Collected with a point cloud,
+each recovery row also holds the cloud fused in the state it reached (one render of the cloud
+cameras per row): the visual policy sees, for example, a lid grasped 10 deg off or a cup
+stacked 2 cm off, which no demo shows, and the expert's next key action from there. Only one
+step: a grasp that is off stays off for the key actions after the next, and those are not
+labelled.
 """
 
 from __future__ import annotations
