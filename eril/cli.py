@@ -80,6 +80,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         shard_size=args.shard_size,
         counterfactuals=args.counterfactuals,
         recovery=args.recovery,
+        recovery_steps=args.recovery_steps,
         measure_params=_measure_params(args.measure_params),
         backend=args.backend,
         address=args.address,
@@ -485,6 +486,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --counterfactuals: also store the expert's next key action from every state a perturbed "
         "action reached (recovery rows, for behaviour cloning: eril train-policy --recovery); with "
         "--point-cloud N each also holds the cloud of the state it reached, for the visual policy",
+    )
+    col.add_argument(
+        "--recovery-steps",
+        type=int,
+        default=1,
+        metavar="H",
+        help="with --recovery: execute the expert from each state a perturbed action reached and label its "
+        "next H key actions (default 1: the next only)",
     )
     col.add_argument(
         "--measure-params",

@@ -67,6 +67,11 @@ class CollectConfig:
     # behaviour cloning at no extra simulation. Needs counterfactuals. With point_cloud, each row
     # also holds the cloud fused in the state it reached (one more render of the cloud cameras).
     recovery: bool = False
+    # Recovery rows for this many key actions after the perturbed one: the expert's key actions
+    # are executed from the state it reached, and each next one labelled (1: the next only; 2: a
+    # grasp that is off is also seen at the key action after the lift). Each step past the first
+    # costs one more execution per recovery row.
+    recovery_steps: int = 1
     # Constants of the energy measures, {measure: {field: values}} (eril.measures), e.g. the
     # assumed motor constants of copper_loss; empty: the documented defaults.
     measure_params: dict = field(default_factory=dict)
@@ -95,6 +100,10 @@ class CollectConfig:
             raise DatasetError(f"--point-cloud must be a number of points (0: none), got {self.point_cloud!r}")
         if self.recovery and not self.counterfactuals:
             raise DatasetError("--recovery labels the states that perturbed executions reach: give --counterfactuals K")
+        if isinstance(self.recovery_steps, bool) or not isinstance(self.recovery_steps, int) or self.recovery_steps < 1:
+            raise DatasetError(f"--recovery-steps must be an integer of at least 1, got {self.recovery_steps!r}")
+        if self.recovery_steps > 1 and not self.recovery:
+            raise DatasetError("--recovery-steps sets how far recovery rows reach: give --recovery too")
         measures.parse_params(self.measure_params)
         self.parallel()
 
@@ -113,6 +122,8 @@ class CollectConfig:
             out["cloud_layout"] = CLOUD_LAYOUT  # which points the clouds keep (eril.sim.point_cloud)
         if not self.recovery:  # likewise
             del out["recovery"]
+        if self.recovery_steps == 1:  # one step: what recovery rows were before the option
+            del out["recovery_steps"]
         if not self.measure_params:  # the default constants: what collections were before the option
             del out["measure_params"]
         return out
@@ -323,6 +334,7 @@ def collect_shard(job: tuple[CollectConfig, str, int, int]) -> Shard:
                     measure_params=params,
                     recovery=recovery if record.success else None,  # only where the expert's labels are good
                     recovery_cloud=cloud_now if config.point_cloud else None,
+                    recovery_steps=config.recovery_steps,
                 )
                 for name, values in extra.items():
                     rows[name].extend(values)

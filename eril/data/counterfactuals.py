@@ -152,6 +152,7 @@ def counterfactual_rows(
     measure_params: dict | None = None,
     recovery: dict[str, list] | None = None,
     recovery_cloud: Callable[[], tuple[int, bytes]] | None = None,
+    recovery_steps: int = 1,
 ) -> dict[str, list]:
     """Rows (columns of the key-action schema) of the counterfactuals of one recorded demo.
 
@@ -160,7 +161,8 @@ def counterfactual_rows(
     docstring), each labelled with every energy measure (:mod:`eril.measures`, constants
     ``measure_params``). The simulator is left in the state after the last execution.
     ``recovery`` (columns of the recovery schema): the recovery rows are appended to it, each
-    with ``recovery_cloud()`` (points, encoded cloud) fused in the state it reached, if given.
+    with ``recovery_cloud()`` (points, encoded cloud) fused in the state it reached, if given,
+    for up to ``recovery_steps`` key actions after each perturbed one.
     """
     if len(snapshots) < len(record.key_actions):
         raise ValueError(f"{len(snapshots)} snapshots for {len(record.key_actions)} key actions: record them all")
@@ -186,7 +188,9 @@ def counterfactual_rows(
                 labels = measures.invalid_labels()
                 motion_len, steps, collided, motion = float("nan"), 0, False, "invalid"
             if recovery is not None and j > 0 and motion != "invalid" and not delta[6:].any():
-                _append_recovery(recovery, runner, record, snapshots, ka.k, delta, episode, seed, recovery_cloud)
+                _append_recovery(
+                    recovery, runner, record, snapshots, ka.k, delta, episode, seed, recovery_cloud, recovery_steps
+                )
             values = {
                 "task": record.task,
                 "variation": record.variation,
@@ -222,34 +226,46 @@ def _append_recovery(
     episode: int,
     seed: int,
     cloud: Callable[[], tuple[int, bytes]] | None = None,
+    steps: int = 1,
 ) -> None:
-    """The recovery row after the perturbed execution of key action ``k`` just run (see the module
-    docstring), if it qualifies: a next key action, the task not solved, the same body in the hand."""
+    """The recovery rows after the perturbed execution of key action ``k`` just run (see the module
+    docstring): for h = 1 .. ``steps``, while each qualifies (a next key action, the task not
+    solved, the same body in the hand as the demo's), the expert's key action k + h from the state
+    reached; before the next h that action is executed, as a policy's action is."""
     sim, task = runner.sim, runner.task
-    if k + 1 >= len(record.key_actions) or task.success(sim):
-        return
-    if sorted(sim.held) != sorted(snapshots[k + 1].held):  # a grasp missed or lost: another episode now
-        return
-    mujoco.mj_kinematics(sim.model, sim.data)  # body poses lag the state by one step after mj_step
-    try:
-        position, quaternion = task.waypoints(sim)[k + 1].pose()
-    except Exception:  # a waypoint the script cannot compute from this state: no label, not a failure
-        return
-    following = record.key_actions[k + 1]
-    n_points, points = cloud() if cloud is not None else (None, None)
-    values = {
-        "task": record.task,
-        "variation": record.variation,
-        "episode": episode,
-        "seed": seed,
-        "k": k + 1,
-        "waypoint": following.waypoint,
-        "observation.state": sim.observe().to_vector().tolist(),
-        "observation.task_state": task.low_dim_state(sim).tolist(),
-        "action": [*np.asarray(position, float), *np.asarray(quaternion, float), *following.action[7:9]],
-        "perturbation": delta.tolist(),
-        "n_points": n_points,
-        "points": points,
-    }
-    for name in rows:
-        rows[name].append(values[name])
+    for h in range(1, steps + 1):
+        target = k + h
+        if target >= len(record.key_actions) or task.success(sim):
+            return
+        if sorted(sim.held) != sorted(snapshots[target].held):  # a grasp missed or lost: another episode now
+            return
+        mujoco.mj_kinematics(sim.model, sim.data)  # body poses lag the state by one step after mj_step
+        try:
+            position, quaternion = task.waypoints(sim)[target].pose()
+        except Exception:  # a waypoint the script cannot compute from this state: no label, not a failure
+            return
+        following = record.key_actions[target]
+        action = np.array([*np.asarray(position, float), *np.asarray(quaternion, float), *following.action[7:9]])
+        n_points, points = cloud() if cloud is not None else (None, None)
+        values = {
+            "task": record.task,
+            "variation": record.variation,
+            "episode": episode,
+            "seed": seed,
+            "k": target,
+            "waypoint": following.waypoint,
+            "observation.state": sim.observe().to_vector().tolist(),
+            "observation.task_state": task.low_dim_state(sim).tolist(),
+            "action": action.tolist(),
+            "perturbation": delta.tolist(),
+            "n_points": n_points,
+            "points": points,
+            "steps": h,
+        }
+        for name in rows:
+            rows[name].append(values[name])
+        if h < steps:
+            try:
+                sim.execute(action, should_stop=lambda: task.success(sim))
+            except ErilError:  # the expert's action cannot be executed from here: the rows so far stand
+                return

@@ -221,11 +221,13 @@ def load_clouds(root: str | Path, tasks: list[str] | None = None) -> pd.DataFram
 def load_recovery(root: str | Path, tasks: list[str] | None = None) -> pd.DataFrame:
     """The recovery rows (``eril collect --counterfactuals K --recovery``): states a perturbed key
     action reached and the expert's next key action from each (see eril.data.counterfactuals)."""
-    required = [c for c in schema.RECOVERY_SCHEMA.names if c not in schema.RECOVERY_CLOUD_COLUMNS]
+    required = [c for c in schema.RECOVERY_SCHEMA.names if c not in schema.RECOVERY_OPTIONAL_COLUMNS]
     frame = _load(Path(root), "recovery", tasks, required)[0]
-    for column in schema.RECOVERY_CLOUD_COLUMNS:
+    for column, default in schema.RECOVERY_OPTIONAL_COLUMNS.items():
         if column not in frame.columns:
-            frame[column] = None
+            frame[column] = default
+        elif default is not None:  # a shard without the column, concatenated with one that has it
+            frame[column] = frame[column].fillna(default).astype(int)
     return frame.sort_values(["task", "episode", "k"], kind="stable").reset_index(drop=True)
 
 

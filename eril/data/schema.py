@@ -121,8 +121,9 @@ CLOUD_SCHEMA = pa.schema(
 
 
 # Recovery rows (``eril collect --counterfactuals K --recovery``, eril.data.counterfactuals): the
-# state after a perturbed execution of demo key action k - 1 and the expert's key action k from
-# there. Behaviour cloning may imitate them; they carry no work label (nothing executed them).
+# state after a perturbed execution of demo key action k - steps (and, for steps > 1, the
+# expert's key actions after it) and the expert's key action k from there. Behaviour cloning
+# may imitate them; they carry no work label (nothing executed them).
 # Collected with --point-cloud N, each also holds the cloud fused in the state it reached (a
 # visual policy's input there; the clouds table's is the demo's state); else those two are null.
 RECOVERY_SCHEMA = pa.schema(
@@ -136,13 +137,15 @@ RECOVERY_SCHEMA = pa.schema(
         ("observation.state", pa.list_(pa.float64(), STATE_DIM)),
         ("observation.task_state", pa.list_(pa.float64())),
         ("action", pa.list_(pa.float64(), ACTION_DIM)),
-        ("perturbation", pa.list_(pa.float64(), PERTURBATION_DIM)),  # of key action k - 1
+        ("perturbation", pa.list_(pa.float64(), PERTURBATION_DIM)),  # of key action k - steps
         ("n_points", pa.int32()),
         ("points", pa.binary()),  # as the clouds table's
+        ("steps", pa.int32()),  # key actions since the perturbed one (1: it was k - 1)
     ]
 )
-# Datasets collected before recovery rows held clouds lack these columns: read as null.
-RECOVERY_CLOUD_COLUMNS = ("n_points", "points")
+# Datasets collected before recovery rows held clouds or steps lack these columns: read as
+# null clouds and 1 step.
+RECOVERY_OPTIONAL_COLUMNS = {"n_points": None, "points": None, "steps": 1}
 
 
 class DatasetError(ErilError):

@@ -135,6 +135,26 @@ def test_recovery_rows_label_the_reached_state_with_the_experts_next_key_action(
     for action, state in zip(lifts["action"], lifts["observation.state"], strict=True):
         np.testing.assert_allclose(action[0:2], state[14:16], atol=1e-9)
 
+    # Two steps: the first-step rows are the same; each second-step row follows the expert's next
+    # key action from the reached state, so a grasp that is off is seen again one key action on.
+    recovery2 = {name: [] for name in RECOVERY_SCHEMA.names}
+    cf.counterfactual_rows(runner, record, recorder.snapshots, 3, 0, 5, recovery=recovery2, recovery_steps=2)
+    rec2 = pd.DataFrame(recovery2)
+    assert set(rec["steps"]) == {1} and set(rec2["steps"]) == {1, 2}
+    first = rec2[rec2["steps"] == 1].reset_index(drop=True)
+    pd.testing.assert_frame_equal(first, rec)
+    second = rec2[rec2["steps"] == 2]
+    assert len(second) > 0 and second["k"].between(2, last).all()
+    for _, r in second.iterrows():
+        assert (r["k"] - 2, tuple(r["perturbation"])) in perturbed
+        assert r["waypoint"] == record.key_actions[r["k"]].waypoint
+        np.testing.assert_array_equal(r["action"][7:9], record.key_actions[r["k"]].action[7:9])
+    # the second step starts where the first step's expert action left the arm: its TCP near that target
+    for _, r in second.iterrows():
+        parent = first[(first["k"] == r["k"] - 1) & first["perturbation"].map(lambda p, r=r: p == r["perturbation"])]
+        assert len(parent) == 1
+        np.testing.assert_allclose(r["observation.state"][14:17], parent.iloc[0]["action"][0:3], atol=0.01)
+
 
 def test_collect_recovery_needs_counterfactuals_and_stores_a_verified_table(tmp_path):
     from eril.data.dataset import load_recovery
@@ -143,6 +163,11 @@ def test_collect_recovery_needs_counterfactuals_and_stores_a_verified_table(tmp_
     with pytest.raises(DatasetError, match="--counterfactuals"):
         collect(CollectConfig(tasks=["push_buttons"], demos=1, out=str(tmp_path / "x"), recovery=True))
     assert not (tmp_path / "x").exists()  # refused before anything was written
+    one = {"tasks": ["push_buttons"], "demos": 1, "out": str(tmp_path / "x"), "counterfactuals": 1}
+    with pytest.raises(DatasetError, match="--recovery too"):
+        collect(CollectConfig(**one, recovery_steps=2))
+    with pytest.raises(DatasetError, match="at least 1"):
+        collect(CollectConfig(**one, recovery=True, recovery_steps=0))
     out = tmp_path / "rec"
     config = CollectConfig(tasks=["push_buttons"], demos=2, out=str(out), seed=4, counterfactuals=1, recovery=True)
     collect(config, command="test")
