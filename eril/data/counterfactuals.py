@@ -39,9 +39,9 @@ down from here") and one tied to the target ("2 mm above the jar's neck") explai
 and part only in a rollout, where the previous action was off. Collected with a point cloud,
 each recovery row also holds the cloud fused in the state it reached (one render of the cloud
 cameras per row): the visual policy sees, for example, a lid grasped 10 deg off or a cup
-stacked 2 cm off, which no demo shows, and the expert's next key action from there. Only one
-step: a grasp that is off stays off for the key actions after the next, and those are not
-labelled.
+stacked 2 cm off, which no demo shows, and the expert's next key action from there. With
+``recovery_steps`` H > 1 the expert's key actions are executed on from there and the next H are
+labelled (``steps`` 1 .. H), since a grasp that is off stays off after the next key action.
 """
 
 from __future__ import annotations

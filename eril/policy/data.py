@@ -47,17 +47,17 @@ def with_recovery(rows: pd.DataFrame, dataset: str | Path | None, task: str) -> 
         ) from None
     extra = extra[extra["episode"].isin(rows["episode"].unique())].assign(episode_success=True, counterfactual=False)
     if CLOUD_COLUMN in rows.columns:
-        sizes = set(extra["n_points"].dropna().astype(int))
-        if extra["points"].isna().any() or len(sizes) > 1:
+        if extra["points"].isna().any():
             raise ErilError(
                 f"{dataset}: the recovery rows of {task} do not all hold a point cloud, and the policy reads "
                 "them; collect with `eril collect --point-cloud N --counterfactuals K --recovery`"
             )
-        demo_points = len(decode_cloud(rows[CLOUD_COLUMN].iloc[0])) if len(rows) else None
-        if sizes and demo_points is not None and sizes != {demo_points}:
+        sizes = set(extra["n_points"].astype(int))
+        demo = {len(decode_cloud(rows[CLOUD_COLUMN].iloc[0]))} if len(rows) else sizes
+        if len(extra) and sizes != demo:
             raise ErilError(
-                f"{dataset}: the recovery rows of {task} hold clouds of {sizes.pop()} points, its demo rows "
-                f"{demo_points}: collect both with one `--point-cloud N`"
+                f"{dataset}: the recovery rows of {task} hold clouds of {sorted(sizes)} points, its demo rows "
+                f"{sorted(demo)}: collect both with one `--point-cloud N`"
             )
         extra = extra.rename(columns={"points": CLOUD_COLUMN})
     return pd.concat([rows, extra], ignore_index=True, join="inner")
