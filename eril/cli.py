@@ -217,6 +217,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
         threads=args.threads,
         snapshot_epochs=_epoch_list(args.snapshot_epochs),
         recovery=args.recovery,
+        recovery_fraction=args.recovery_fraction,
         policy_settings=_policy_settings(args.policy_set),
     )
     print(
@@ -598,6 +599,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also imitate the dataset's recovery rows (collected with --counterfactuals K --recovery; "
         "for the rvt policy, with --point-cloud N too)",
+    )
+    tpol.add_argument(
+        "--recovery-fraction",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="with --recovery: each epoch takes every expert row and a fresh random share F of the recovery "
+        "rows (under --max-minutes, more passes over the demos)",
     )
     tpol.add_argument(
         "--overwrite", action="store_true", help="retrain checkpoints in --out made from another dataset or settings"

@@ -45,7 +45,10 @@ def with_recovery(rows: pd.DataFrame, dataset: str | Path | None, task: str) -> 
             f"{exc}. Recovery rows come from `eril collect --counterfactuals K --recovery`; "
             "collect the dataset so, or train without --recovery"
         ) from None
-    extra = extra[extra["episode"].isin(rows["episode"].unique())].assign(episode_success=True, counterfactual=False)
+    extra = extra[extra["episode"].isin(rows["episode"].unique())].assign(
+        episode_success=True, counterfactual=False, recovery=True
+    )
+    rows = rows.assign(recovery=False)  # BCConfig.recovery_fraction draws from the recovery rows
     if CLOUD_COLUMN in rows.columns:
         if extra["points"].isna().any():
             raise ErilError(

@@ -60,8 +60,16 @@ class BCConfig:
     # Also imitate the dataset's recovery rows (eril collect --counterfactuals K --recovery): the
     # expert's next key action from states that a perturbed key action reached.
     recovery: bool = False
+    # The share of the recovery rows that each epoch draws afresh (every expert row is in every
+    # epoch): under a time budget the rows per epoch set the number of passes over the demos, and
+    # all recovery rows (1.3x the expert rows at K = 2) left the visual policy 18 passes, not 41.
+    recovery_fraction: float = 1.0
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.recovery_fraction <= 1.0:
+            raise ErilError(f"recovery_fraction must be in (0, 1], got {self.recovery_fraction}")
+        if self.recovery_fraction < 1.0 and not self.recovery:
+            raise ErilError("recovery_fraction draws from the recovery rows: it needs recovery (--recovery)")
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ErilError(f"max_minutes must be a positive number of minutes, got {self.max_minutes}")
         if any(isinstance(e, bool) or not isinstance(e, int) or e < 1 for e in self.snapshot_epochs):
@@ -75,9 +83,7 @@ class BCConfig:
         if self.lr <= 0 or not np.isfinite(self.lr):
             raise ErilError(f"lr must be a positive number, got {self.lr}")
         if self.lr_schedule not in ("cosine", "constant", "budget_cosine"):
-            raise ErilError(
-                f"lr_schedule must be 'cosine', 'constant' or 'budget_cosine', got {self.lr_schedule!r}"
-            )
+            raise ErilError(f"lr_schedule must be 'cosine', 'constant' or 'budget_cosine', got {self.lr_schedule!r}")
         if not 0.0 <= self.min_lr_fraction <= 1.0:
             raise ErilError(f"min_lr_fraction must be in [0, 1], got {self.min_lr_fraction}")
         if self.batch_size < 1 or self.patience < 1:
@@ -106,6 +112,8 @@ def resume_settings(config: BCConfig) -> dict:
     for optional in ("max_minutes", "snapshot_epochs", "recovery"):
         if not settings[optional]:
             del settings[optional]
+    if settings["recovery_fraction"] == 1.0:
+        del settings["recovery_fraction"]
     return settings
 
 
@@ -205,6 +213,22 @@ def _load_state(path: Path | None, key: dict) -> dict | None:
     return state
 
 
+def _is_recovery(rows: pd.DataFrame) -> np.ndarray:
+    return rows["recovery"].to_numpy(bool) if "recovery" in rows.columns else np.zeros(len(rows), bool)
+
+
+def epoch_order(
+    expert_index: torch.Tensor, recovery_index: torch.Tensor, recovery_fraction: float, generator: torch.Generator
+) -> torch.Tensor:
+    """One epoch's sample order: every expert row and a fresh random ``recovery_fraction`` of the
+    recovery rows, shuffled together (with every row, the same order as a plain permutation)."""
+    if recovery_fraction < 1.0 and len(recovery_index):
+        keep = round(recovery_fraction * len(recovery_index))
+        recovery_index = recovery_index[torch.randperm(len(recovery_index), generator=generator)[:keep]]
+    index = torch.cat([expert_index, recovery_index]).sort().values
+    return index[torch.randperm(len(index), generator=generator)]
+
+
 def train_policy(
     rows: pd.DataFrame,
     policy_config: PolicyConfig,
@@ -231,7 +255,10 @@ def train_policy(
     torch.set_num_threads(config.threads)
     rows = expert_rows(rows)
     train_ids, val_ids = split_train_val(rows["episode"].to_numpy(), config.val_fraction, config.seed)
-    train = policy_batch(rows[rows["episode"].isin(train_ids)], policy_config)
+    train_rows = rows[rows["episode"].isin(train_ids)]
+    train = policy_batch(train_rows, policy_config)
+    recovery_index = torch.from_numpy(np.flatnonzero(_is_recovery(train_rows)))
+    expert_index = torch.from_numpy(np.flatnonzero(~_is_recovery(train_rows)))
     val = policy_batch(rows[rows["episode"].isin(val_ids)], policy_config)
     if "task_state" in train and train["task_state"].shape[1] != policy_config.task_state_dim:
         raise ErilError(
@@ -284,9 +311,9 @@ def train_policy(
             group["lr"] = config.lr * lr_factor(config, epoch, elapsed)
         policy.on_epoch_start(epoch)
         policy.train()
-        order = torch.randperm(n, generator=generator).to(device)
+        order = epoch_order(expert_index, recovery_index, config.recovery_fraction, generator).to(device)
         total = 0.0
-        for start in range(0, n, config.batch_size):
+        for start in range(0, len(order), config.batch_size):
             batch = index_batch(train, order[start : start + config.batch_size])
             loss, _ = policy.imitation_loss(policy(batch), batch)
             optimizer.zero_grad(set_to_none=True)
@@ -295,7 +322,7 @@ def train_policy(
             total += loss.item() * batch["action"].shape[0]
         policy.on_epoch_end(epoch, train)
         val_loss, _ = evaluate_loss(policy, val)
-        history["train_loss"].append(total / n)
+        history["train_loss"].append(total / len(order))
         history["val_loss"].append(val_loss)
         history["elapsed_s"].append(time.perf_counter() - start_time)
         bar.set_postfix(val_loss=f"{val_loss:.4g}", refresh=False)

@@ -616,3 +616,24 @@ def test_the_frame_competition_is_annealed_from_a_high_temperature_during_behavi
     plain = make_policy(config)
     plain.on_epoch_start(0)
     assert plain.temperature == 1.0
+
+
+def test_an_epoch_takes_every_expert_row_and_a_fresh_share_of_the_recovery_rows():
+    from eril.policy.train import epoch_order
+
+    expert, recovery = torch.arange(0, 10), torch.arange(10, 30)
+    # Every row: exactly the plain permutation the training drew before the option existed.
+    assert torch.equal(
+        epoch_order(expert, recovery, 1.0, torch.Generator().manual_seed(3)),
+        torch.randperm(30, generator=torch.Generator().manual_seed(3)),
+    )
+    generator = torch.Generator().manual_seed(3)
+    first, second = (epoch_order(expert, recovery, 0.5, generator) for _ in range(2))
+    for order in (first, second):
+        assert len(order) == 20 and len(set(order.tolist())) == 20
+        assert set(range(10)) <= set(order.tolist())  # every expert row, every epoch
+    assert set(first.tolist()) != set(second.tolist())  # another half of the recovery rows
+    with pytest.raises(ErilError, match=r"recovery_fraction must be in \(0, 1\]"):
+        BCConfig(recovery=True, recovery_fraction=0.0)
+    with pytest.raises(ErilError, match="needs recovery"):
+        BCConfig(recovery_fraction=0.5)

@@ -481,12 +481,13 @@ def test_recovery_rows_bring_the_cloud_of_their_own_state_into_multitask_trainin
     frame = load_key_actions(out)
     info = read_info(out)
     config = BCConfig(policy="rvt", policy_settings={"point_cloud_points": 256}, max_epochs=1, patience=1,
-                      batch_size=16, recovery=True)  # fmt: skip
+                      batch_size=16, recovery=True, recovery_fraction=0.5)  # fmt: skip
     task_config = policy_config_for(TASK, info["tasks"][TASK], config)
     plain, _ = joint_rows(frame, {TASK: task_config}, out)
     both, _ = joint_rows(frame, {TASK: task_config}, out, recovery=True)
     assert len(both) == len(plain) + len(recovery)
     assert list(both[CLOUD_COLUMN].iloc[len(plain) :]) == list(recovery["points"])
+    assert list(both["recovery"]) == [False] * len(plain) + [True] * len(recovery)  # what recovery_fraction draws
     record = train_multitask_policies(frame, info, [TASK], tmp_path / "policy", config, dataset=out)[TASK]
     assert len(record["history"]["val_loss"]) == 1
     # A cloud-less dataset's recovery rows cannot feed a visual policy: refused, saying how to collect.
