@@ -336,6 +336,19 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_curve(args: argparse.Namespace) -> int:
+    from eril.report.curve import parse_points, write_curve
+
+    curves = {}
+    for name, policy_dir, *points in args.curve:
+        if not points:
+            raise ErilError(f"--curve {name} {policy_dir}: name at least one EPOCHS=EVAL_DIR point")
+        curves[name] = (policy_dir, parse_points(points))
+    print(write_curve(curves, args.out))
+    print(f"wrote curve.md, curve.json and curve.png in {args.out}")
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from eril.reproduce import ReproduceConfig, reproduce
     from eril.tasks.registry import parse_task_list
@@ -724,6 +737,21 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("eval_b", help="the same for B (reported as B - A)")
     cmp.add_argument("--out", default=None, help="directory for compare.md and compare.json")
     cmp.set_defaults(func=_cmd_compare)
+    curve = sub.add_parser(
+        "curve",
+        help="success against training time: evaluations of a training's snapshots, on the scenes all of them hold",
+    )
+    curve.add_argument(
+        "--curve",
+        action="append",
+        nargs="+",
+        required=True,
+        metavar="ITEM",
+        help="NAME POLICY_DIR EPOCHS=EVAL_DIR [...] (EPOCHS: the snapshot's epochs, or 'final' for the "
+        "trained policy); repeat for several trainings",
+    )
+    curve.add_argument("--out", required=True, help="directory for curve.md, curve.json and curve.png")
+    curve.set_defaults(func=_cmd_curve)
     return parser
 
 
