@@ -637,3 +637,12 @@ def test_an_epoch_takes_every_expert_row_and_a_fresh_share_of_the_recovery_rows(
         BCConfig(recovery=True, recovery_fraction=0.0)
     with pytest.raises(ErilError, match="needs recovery"):
         BCConfig(recovery_fraction=0.5)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU: --device cuda trains there")
+def test_training_on_a_gpu_that_is_not_there_is_refused_saying_what_to_use(rows, task_info):
+    config = BCConfig(max_epochs=1, patience=1, device="cuda")
+    with pytest.raises(ErilError, match="no CUDA GPU.*--device cpu"):
+        train_policy(rows, policy_config_for(TASK, task_info, config), config)
+    with pytest.raises(ErilError, match="device must be 'cpu' or 'cuda"):
+        BCConfig(device="tpu")
