@@ -59,7 +59,8 @@ def load_evaluations(path: str | Path) -> list[dict]:
 
 
 # ------------------------------------------------------------------ matching
-def _key(r: dict) -> tuple[str, int, int]:
+def scene_key(r: dict) -> tuple[str, int, int]:
+    """An evaluated episode's scene: (task, scene seed, variation)."""
     return (r["task"], int(r["seed"]), int(r["variation"]))
 
 
@@ -68,8 +69,8 @@ def match_episodes(a: dict, b: dict, tasks: list[str] | None = None) -> dict[str
 
     Refused (CompareError): no task in common, a common task without one shared episode, or a
     shared seed whose initial scene differs (the tasks changed between the evaluations)."""
-    recs_a = {_key(r): r for r in a["per_episode"]}
-    recs_b = {_key(r): r for r in b["per_episode"]}
+    recs_a = {scene_key(r): r for r in a["per_episode"]}
+    recs_b = {scene_key(r): r for r in b["per_episode"]}
     tasks_a = {k[0] for k in recs_a}
     tasks_b = {k[0] for k in recs_b}
     common_tasks = [t for t in (tasks or sorted(tasks_a | tasks_b)) if t in tasks_a and t in tasks_b]

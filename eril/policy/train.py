@@ -257,8 +257,8 @@ def train_policy(
     train_ids, val_ids = split_train_val(rows["episode"].to_numpy(), config.val_fraction, config.seed)
     train_rows = rows[rows["episode"].isin(train_ids)]
     train = policy_batch(train_rows, policy_config)
-    recovery_index = torch.from_numpy(np.flatnonzero(_is_recovery(train_rows)))
-    expert_index = torch.from_numpy(np.flatnonzero(~_is_recovery(train_rows)))
+    is_recovery = _is_recovery(train_rows)
+    recovery_index, expert_index = (torch.from_numpy(np.flatnonzero(m)) for m in (is_recovery, ~is_recovery))
     val = policy_batch(rows[rows["episode"].isin(val_ids)], policy_config)
     if "task_state" in train and train["task_state"].shape[1] != policy_config.task_state_dim:
         raise ErilError(

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from eril.errors import ErilError
-from eril.evaluate.compare import _key, load_evaluations
+from eril.evaluate.compare import load_evaluations, scene_key
 from eril.evaluate.stats import Estimate, success_average
 
 
@@ -66,13 +66,13 @@ def success_curve(curves: dict[str, tuple[str | Path, list[tuple[str, str]]]]) -
             n = len(minutes) if epochs == "final" else int(epochs)
             if not 1 <= n <= len(minutes):
                 raise ErilError(f"{name}: {n} epochs, but the training record has {len(minutes)}")
-            loaded[(name, n)] = (minutes[n - 1], {_key(r): r for r in info["per_episode"]})
+            loaded[(name, n)] = (minutes[n - 1], {scene_key(r): r for r in info["per_episode"]})
     common = set.intersection(*(set(recs) for _, recs in loaded.values()))
     if not common:
         raise ErilError("the evaluations share no scene: evaluate the snapshots with the same --seed")
     tasks = sorted({k[0] for k in common})
     out = []
-    for (name, n), (minutes, recs) in sorted(loaded.items(), key=lambda item: (item[0][0], item[0][1])):
+    for (name, n), (minutes, recs) in sorted(loaded.items()):
         data = {t: [bool(recs[k]["success"]) for k in sorted(common) if k[0] == t] for t in tasks}
         est = success_average(data)
         out.append(CurvePoint(name, n, minutes, est, {t: 100.0 * sum(v) / len(v) for t, v in data.items()}))
@@ -133,7 +133,7 @@ def write_curve(curves: dict, out: str | Path) -> str:
         }
         for p in points
     ]
-    (out / "curve.json").write_text(json.dumps({"inputs": {k: [str(v[0]), v[1]] for k, v in curves.items()},
-                                                "points": rows}, indent=1))  # fmt: skip
+    inputs = {name: [str(policy_dir), points] for name, (policy_dir, points) in curves.items()}
+    (out / "curve.json").write_text(json.dumps({"inputs": inputs, "points": rows}, indent=1))
     plot(out / "curve.png", points)
     return text
