@@ -12,7 +12,9 @@ task (the previous behaviour) for comparison.
 With ``--predictors``, the filter's purpose is measured too: on the injected dataset, a
 predictor trained on the filtered rows and one trained on all of them (same split, same seed)
 are compared on the held-out episodes' clean expert rows (the injected rows left out by the
-ground truth, whatever the filter flagged) and on their counterfactual rows (MAE [J]).
+ground truth, whatever the filter flagged) and on their counterfactual rows (MAE [J]), averaged
+over ``--predictor-seeds`` training seeds (each seed its own episode split; the two differ by a
+few per cent of the MAE, which one seed's noise can reverse).
 """
 
 from __future__ import annotations
@@ -69,34 +71,39 @@ def scores(frame: pd.DataFrame, flags: pd.Series, truth: set) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def _predictor_job(job: tuple[Path, str]) -> tuple[str, dict]:
-    """MAE of the filtered and the unfiltered predictor of one task on clean held-out rows."""
+def _predictor_job(job: tuple[Path, str, int]) -> tuple[str, dict]:
+    """MAE of the filtered and the unfiltered predictor of one task and seed on clean held-out rows.
+
+    The seed draws the episode split too: both predictors of a seed share it, so each seed is a
+    paired comparison, and the average runs over splits as well as training noise."""
     import torch
 
     from eril.predictor.train import PredictorConfig, mae, split_episodes, task_rows, tensors, train_predictor
 
-    root, task = job
+    root, task, seed = job
     torch.set_num_threads(1)
     truth = {(x["task"], x["episode"], x["k"]) for x in json.loads((root / "meta" / "injected.json").read_text())}
     rows = task_rows(load_key_actions(root, [task]), task)
+    split = split_episodes(rows["episode"].to_numpy(), PredictorConfig(seed=seed), task)
+    test = rows[rows["episode"].isin(split.test)]
+    injected = np.array([(task, e, k) in truth for e, k in zip(test["episode"], test["k"], strict=True)])
+    counterfactual = test["counterfactual"].to_numpy(dtype=bool)
     out = {}
     for name, filtered in (("filtered", True), ("unfiltered", False)):
-        config = PredictorConfig(filtered=filtered)
-        model = train_predictor(rows, config, [task]).model
-        test = rows[rows["episode"].isin(split_episodes(rows["episode"].to_numpy(), config, task).test)]
-        injected = np.array([(task, e, k) in truth for e, k in zip(test["episode"], test["k"], strict=True)])
-        counterfactual = test["counterfactual"].to_numpy(dtype=bool)
+        model = train_predictor(rows, PredictorConfig(filtered=filtered, seed=seed), [task]).model
         for part, mask in (("clean", ~counterfactual & ~injected), ("counterfactual", counterfactual)):
             out[f"{name}_{part}_J"] = mae(model, tensors(test[mask]))  # NaN for an empty part
     return task, out
 
 
-def compare_predictors(root: Path, tasks: list[str], workers: int) -> pd.DataFrame:
-    """Per task: filtered and unfiltered predictors' MAE on clean held-out rows (see the docstring)."""
+def compare_predictors(root: Path, tasks: list[str], workers: int, seeds: int = 1) -> pd.DataFrame:
+    """Per task: filtered and unfiltered predictors' MAE on clean held-out rows, averaged over ``seeds``."""
     import multiprocessing as mp
 
+    jobs = [(root, t, s) for t in tasks for s in range(seeds)]
     with mp.get_context("spawn").Pool(workers) as pool:
-        results = dict(pool.imap_unordered(_predictor_job, [(root, t) for t in tasks]))
+        runs = list(pool.imap_unordered(_predictor_job, jobs))
+    results = {t: pd.DataFrame([r for task, r in runs if task == t]).mean().to_dict() for t in tasks}
     table = pd.DataFrame([{"task": t, **results[t]} for t in sorted(results)])
     table["filtered_at_least_as_good"] = table["filtered_clean_J"] <= table["unfiltered_clean_J"]
     return table
@@ -111,6 +118,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-deviation", type=float, default=FilterConfig.max_deviation)
     parser.add_argument("--predictors", action="store_true", help="also compare filtered and unfiltered predictors")
+    parser.add_argument("--predictor-seeds", type=int, default=3, help="training seeds averaged per predictor")
     args = parser.parse_args()
     clean = Path(args.clean)
     if not (clean / "meta" / "info.json").exists():
@@ -165,11 +173,12 @@ def main() -> None:
     if args.predictors:
         filter_dataset(injected, config, plots=False)  # the flags that filtered training drops
         t0 = time.perf_counter()
-        table = compare_predictors(injected, sorted(frame["task"].unique()), args.workers)
+        table = compare_predictors(injected, sorted(frame["task"].unique()), args.workers, args.predictor_seeds)
         print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
         print(
             f"filtered predictor at least as good on clean held-out rows: {int(table.filtered_at_least_as_good.sum())} "
-            f"of {len(table)} tasks ({time.perf_counter() - t0:.0f} s)"
+            f"of {len(table)} tasks, MAE averaged over {args.predictor_seeds} training seeds "
+            f"({time.perf_counter() - t0:.0f} s)"
         )
 
 

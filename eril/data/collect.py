@@ -41,6 +41,7 @@ from eril.data.counterfactuals import SnapshotRecorder, counterfactual_rows
 from eril.data.keyframes import keypoint_discovery, tick_frames
 from eril.data.schema import DatasetError
 from eril.parallel import ParallelConfig, die_with_parent, run_units
+from eril.robot import panda
 from eril.sim.point_cloud import CLOUD_CAMERAS, CLOUD_LAYOUT, encode_cloud, fuse_point_cloud
 from eril.tasks.demo import DemoRecord, DemoRunner
 from eril.tasks.registry import task_class
@@ -217,6 +218,7 @@ def _episode_rows(
         rows["observation.task_state"].append(ka.task_state.tolist())
         rows["action"].append(ka.action.tolist())
         rows["arm_motion"].append(r.joint_path_length)
+        rows["tcp_detour"].append(panda.tcp_detour(r.trace.q))
         rows["n_steps"].append(r.n_steps)
         rows["collided"].append(r.collided)
         rows["motion"].append(r.motion)
@@ -415,6 +417,7 @@ def _info(config: CollectConfig, command: str) -> dict:
                 for m in measures.describe().values()
             },
             "arm_motion": {"dtype": "float64", "shape": [1], "unit": "rad"},
+            "tcp_detour": {"dtype": "float64", "shape": [1], "unit": "m"},
             "k": {"dtype": "int32", "shape": [1], "description": "key-action index (step-count feature)"},
         },
         # The energy measures labelled (one column each) and the constants they were labelled with.

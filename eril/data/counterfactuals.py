@@ -55,6 +55,7 @@ import numpy as np
 from eril import measures
 from eril.data.schema import KEY_ACTION_SCHEMA, PERTURBATION_DIM
 from eril.errors import ErilError
+from eril.robot import panda
 from eril.sim import snapshot
 from eril.sim.rotations import quat_mul, wxyz_to_xyzw, xyzw_to_wxyz
 from eril.tasks.demo import DemoRecord, DemoRunner
@@ -178,15 +179,16 @@ def counterfactual_rows(
             try:
                 r = sim.execute(action, should_stop=lambda: task.success(sim))
                 labels = measures.label(r.trace, measure_params)
-                motion_len, steps, collided, motion = (
+                motion_len, detour, steps, collided, motion = (
                     r.joint_path_length,
+                    panda.tcp_detour(r.trace.q),
                     r.n_steps,
                     r.collided,
                     r.motion,
                 )
             except ErilError:
                 labels = measures.invalid_labels()
-                motion_len, steps, collided, motion = float("nan"), 0, False, "invalid"
+                motion_len, detour, steps, collided, motion = float("nan"), float("nan"), 0, False, "invalid"
             if recovery is not None and j > 0 and motion != "invalid" and not delta[6:].any():
                 _append_recovery(
                     recovery, runner, record, snapshots, ka.k, delta, episode, seed, recovery_cloud, recovery_steps
@@ -204,6 +206,7 @@ def counterfactual_rows(
                 "action": action.tolist(),
                 **labels,
                 "arm_motion": motion_len,
+                "tcp_detour": detour,
                 "n_steps": steps,
                 "collided": collided,
                 "motion": motion,

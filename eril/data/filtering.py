@@ -74,7 +74,12 @@ class FilterConfig:
     spread_floor_motion: float = 0.02  # rad
     spread_floor_work: float = 0.5  # J
     spread_floor_excess: float = 0.05  # rad
-    use_excess_motion: bool = True  # the detour measure as a third coordinate (see excess_motion)
+    use_excess_motion: bool = True  # the joint-space detour measure as a third coordinate (see excess_motion)
+    # The TCP's detour (column tcp_detour, eril.robot.panda.tcp_detour) as a fourth coordinate, where
+    # the dataset has it: it sees a detour or overshoot of a long first move and of a demo's last key
+    # action, which excess_motion misses (see the module docstring).
+    use_tcp_detour: bool = True
+    spread_floor_detour: float = 0.01  # m
     # The energy measure clustered with the arm motion (eril.measures; the paper's: work). Its
     # spread floor is spread_floor_work (every measure is in J).
     measure: str = measures.DEFAULT_MEASURE
@@ -103,19 +108,25 @@ def _isolation(z: np.ndarray, k: int) -> np.ndarray:
 
 
 def atypical_mask(
-    arm_motion: np.ndarray, work: np.ndarray, config: FilterConfig, excess: np.ndarray | None = None
+    arm_motion: np.ndarray,
+    work: np.ndarray,
+    config: FilterConfig,
+    excess: np.ndarray | None = None,
+    detour: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Atypical executions among one waypoint's key actions (see the module docstring).
 
-    ``excess``: optional detour measure per key action [rad] (see :func:`excess_motion`); NaN
+    ``excess``: optional joint-space detour measure per key action [rad] (see
+    :func:`excess_motion`); ``detour``: optional TCP detour [m] (column ``tcp_detour``). NaN
     where unknown (taken as the group's median).
     """
     columns = [arm_motion, work]
     abs_floor = [config.spread_floor_motion, config.spread_floor_work]
-    if excess is not None and np.isfinite(excess).any():
-        excess = np.asarray(excess, dtype=np.float64)
-        columns.append(np.where(np.isfinite(excess), excess, np.nanmedian(excess)))
-        abs_floor.append(config.spread_floor_excess)
+    for extra, extra_floor in ((excess, config.spread_floor_excess), (detour, config.spread_floor_detour)):
+        if extra is not None and np.isfinite(extra).any():
+            extra = np.asarray(extra, dtype=np.float64)
+            columns.append(np.where(np.isfinite(extra), extra, np.nanmedian(extra)))
+            abs_floor.append(extra_floor)
     points = np.column_stack(columns).astype(np.float64)
     n = len(points)
     if n == 0:
@@ -166,6 +177,18 @@ def excess_motion(rows: pd.DataFrame) -> pd.Series:
     return pd.Series(rows.loc[frame.index, "arm_motion"].to_numpy() - direct, index=frame.index).reindex(rows.index)
 
 
+def straight_line_detour(rows: pd.DataFrame) -> np.ndarray:
+    """The TCP detour [m] of the key actions executed as a straight Cartesian line, NaN for the rest.
+
+    A straight-line move tracks its line to a few millimetres (median 1.3 mm, at most 5 mm on
+    3,600 clean moves of 3 tasks), however long it is, so a centimetre of detour is a departure
+    from it. A planned move's path around an obstacle is long by nature and differs from plan to
+    plan (1 cm to 1.5 m): there the detour says nothing, and its arm motion and work remain.
+    """
+    detour = rows["tcp_detour"].to_numpy(dtype=np.float64)
+    return np.where(rows["motion"].to_numpy() == "linear", detour, np.nan)
+
+
 def flag_atypical(frame: pd.DataFrame, config: FilterConfig | None = None) -> tuple[pd.Series, dict]:
     """The ``atypical`` flag of every row of a key-action frame, and the parameters per task and waypoint.
 
@@ -182,12 +205,14 @@ def flag_atypical(frame: pd.DataFrame, config: FilterConfig | None = None) -> tu
     params: dict = {}
     use_excess = config.use_excess_motion and "observation.state" in frame.columns
     excess = excess_motion(frame[expert]) if use_excess else None
+    use_detour = config.use_tcp_detour and "tcp_detour" in frame.columns
     for (task, waypoint), rows in frame[expert].groupby(["task", "waypoint"], sort=True):
         mask, p = atypical_mask(
             rows["arm_motion"].to_numpy(),
             rows[label].to_numpy(),
             config,
             None if excess is None else excess[rows.index].to_numpy(),
+            straight_line_detour(rows) if use_detour else None,
         )
         flags.loc[rows.index[mask]] = True
         params.setdefault(task, {})[waypoint] = p
@@ -273,7 +298,8 @@ def filter_dataset(root: str | Path, config: FilterConfig | None = None, plots: 
     _write_column(root, frame)
     meta = {
         "method": "sklearn.cluster.HDBSCAN per (task, waypoint), noise beyond max_deviation robust spreads",
-        "space": ["arm_motion", label, "excess_motion (rad, see excess_motion)"],
+        "space": ["arm_motion", label, "excess_motion (rad, see excess_motion)"]
+        + (["tcp_detour (m)"] if config.use_tcp_detour and "tcp_detour" in frame.columns else []),
         "measure": config.measure,
         "config": asdict(config),
         "per_task": per_waypoint,

@@ -67,6 +67,9 @@ KEY_ACTION_SCHEMA = pa.schema(
         # existed lack its column; the loaders accept them, --measure on them says to re-collect.
         *[(m.column, pa.float64()) for m in measures.MEASURES.values() if m.column != "action_work"],
         ("arm_motion", pa.float64()),  # joint-space path length [rad]
+        # TCP path length beyond the straight segment from start to end [m] (eril.robot.panda.tcp_detour):
+        # the filter's detour coordinate. Datasets collected before it lack it; the loaders accept them.
+        ("tcp_detour", pa.float64()),
         ("n_steps", pa.int32()),  # physics steps that executed the key action
         ("collided", pa.bool_()),
         ("motion", pa.string()),  # linear / planned / ...

@@ -144,6 +144,42 @@ def dh_forward_kinematics(q: np.ndarray) -> np.ndarray:
     return pose
 
 
+def tcp_positions(q: np.ndarray) -> np.ndarray:
+    """TCP positions [m, base frame] of joint configurations ``q`` (n, 7): the DH chain, batched."""
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    n = len(q)
+    pose = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    for i in range(8):
+        a, d, alpha = DH_A[i], DH_D[i], DH_ALPHA[i]
+        theta = q[:, i] if i < 7 else np.zeros(n)
+        ca, sa, ct, st = np.cos(alpha), np.sin(alpha), np.cos(theta), np.sin(theta)
+        step = np.zeros((n, 4, 4))
+        step[:, 0, 0], step[:, 0, 1], step[:, 0, 3] = ct, -st, a
+        step[:, 1, 0], step[:, 1, 1], step[:, 1, 2], step[:, 1, 3] = st * ca, ct * ca, -sa, -sa * d
+        step[:, 2, 0], step[:, 2, 1], step[:, 2, 2], step[:, 2, 3] = st * sa, ct * sa, ca, ca * d
+        step[:, 3, 3] = 1.0
+        pose = pose @ step
+    return pose[:, :3, 3] + pose[:, :3, 2] * TCP_OFFSET
+
+
+def tcp_detour(q: np.ndarray, stride: int = 25) -> float:
+    """TCP path length beyond the straight segment from its first to its last position [m].
+
+    ``q``: a key action's joint trace (n, 7), one row per physics step; the path is sampled
+    every ``stride`` steps (25: RLBench's 0.05 s control tick) and at its end. About 0 for a
+    straight Cartesian move, however long; a roundabout path, an overshoot and return, or a
+    planned path around an obstacle adds its extra length. The filter's detour coordinate for
+    every key action, the last of a demo included (whose end state no later row holds).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    if len(q) < 2:
+        return 0.0
+    index = np.unique(np.append(np.arange(0, len(q), stride), len(q) - 1))
+    p = tcp_positions(q[index])
+    path = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+    return max(0.0, path - float(np.linalg.norm(p[-1] - p[0])))
+
+
 @dataclass(frozen=True)
 class PandaIds:
     """Indices of the Panda's parts in a compiled model that contains it."""

@@ -105,6 +105,27 @@ def synthetic_frame(rng, n_episodes=60):
     return frame.rename(columns={"cf": "counterfactual"})
 
 
+def test_clean_straight_moves_have_a_small_tcp_detour(dataset):
+    rows = load_key_actions(dataset)
+    linear = rows[rows["motion"] == "linear"]
+    assert len(linear) > 100 and (rows["tcp_detour"] >= 0).all()
+    assert linear["tcp_detour"].median() < 0.005  # m: a straight Cartesian line, tracked
+
+
+def test_the_tcp_detour_finds_an_overshoot_that_motion_and_work_hide():
+    """Long moves whose length varies: an overshoot and return adds motion and work within the
+    spread of ordinary moves, and only the TCP detour coordinate sets it apart."""
+    rng = np.random.default_rng(4)
+    motion = rng.uniform(1.0, 3.0, 80)
+    work = 20 * motion + rng.normal(0, 1.0, 80)
+    detour = np.abs(rng.normal(0.0, 0.002, 80))
+    motion[0], work[0], detour[0] = 2.0, 41.0, 0.16  # 8 cm past the target and back
+    without, _ = atypical_mask(motion, work, FilterConfig())
+    with_detour, _ = atypical_mask(motion, work, FilterConfig(), detour=detour)
+    assert not without[0]
+    assert with_detour[0] and with_detour[1:].mean() < 0.05
+
+
 def test_a_rare_kind_of_key_action_is_not_atypical_but_a_detour_is():
     rng = np.random.default_rng(2)
     frame = synthetic_frame(rng)
@@ -145,10 +166,15 @@ def test_injected_atypical_executions_are_found(dataset, tmp_path):
     after = load_key_actions(root)
     assert len(after) == len(before)
     truth = ground_truth(root)
-    for _task, episode, k in truth:
-        row = after[(after.episode == episode) & (after.k == k)].iloc[0]
-        old = before[(before.episode == episode) & (before.k == k)].iloc[0]
+    assert truth == {(x.task, x.episode, x.k) for x in injected}
+    for x in injected:
+        row = after[(after.episode == x.episode) & (after.k == x.k)].iloc[0]
+        old = before[(before.episode == x.episode) & (before.k == x.k)].iloc[0]
         assert row["arm_motion"] > old["arm_motion"] and row["action_work"] > old["action_work"]
+        if x.kind == "detour":  # a via point 12-20 cm to the side and 10 cm up: that much extra TCP path [m]
+            assert row["tcp_detour"] > old["tcp_detour"] + 0.05
+        elif x.kind == "overshoot":  # 6-10 cm past the target, in any direction (back along the way: little)
+            assert row["tcp_detour"] > old["tcp_detour"]
         np.testing.assert_array_equal(row["action"], old["action"])  # the same key action, executed otherwise
     filter_dataset(root, plots=False)
     flagged = load_key_actions(root)

@@ -91,3 +91,27 @@ def test_hand_and_fingers_centre_of_mass_is_the_reference(model):
                 data.xpos[hand] + data.xmat[hand].reshape(3, 3) @ np.array([0.0, sign * opening, finger_z]),
                 atol=1e-12,
             )
+
+
+def test_batched_tcp_positions_are_the_models_tcp_site(model):
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(3)
+    q = rng.uniform(panda.Q_MIN, panda.Q_MAX, (50, 7))
+    batched = panda.tcp_positions(q)
+    for qi, p in zip(q, batched, strict=True):
+        data.qpos[:7] = qi
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(p, data.site("tcp").xpos, atol=1e-12)
+
+
+def test_tcp_detour_is_the_extra_path_length():
+    q0, q1 = panda.Q_HOME, panda.Q_START
+    assert panda.tcp_detour(np.tile(q0, (100, 1))) == 0.0
+    there = np.linspace(q0, q1, 500)
+    # Out and back: the whole path is extra (the TCP ends where it started).
+    trace = np.concatenate([there, there[::-1][1:]])
+    one_way = np.linalg.norm(np.diff(panda.tcp_positions(there), axis=0), axis=1).sum()
+    assert one_way > 0.05
+    np.testing.assert_allclose(panda.tcp_detour(trace), 2 * one_way, rtol=0.01)
+    # One way along a joint-space line: a slightly curved TCP path, so a small positive detour.
+    assert 0.0 <= panda.tcp_detour(there) < 0.1 * one_way
