@@ -6,38 +6,41 @@ that flags the rare *kinds* of key action (a task's one long transfer among shor
 20-26 % of the samples), not atypical executions. Here the clustering runs per waypoint (the
 same step of the same scripted demo, e.g. ``grasp_handle``) over the successful demos' own
 rows (counterfactual rows are never clustered nor flagged), in the (arm motion, work, excess
-motion) space - excess motion being the arm motion beyond the direct joint-space distance to
-the next key action's state (:func:`excess_motion`), which exposes a detour even on a long
-move, where work and motion both grow and a detour hides among longer moves:
+motion, TCP detour) space:
+
+- excess motion is the arm motion beyond the direct joint-space distance to the next key
+  action's state (:func:`excess_motion`): it exposes a joint-space detour (an IK wrist flip)
+  even on a long move, where work and motion both grow and a detour hides among longer moves;
+- the TCP detour is the TCP's path length beyond the straight segment from its start to its
+  end (column ``tcp_detour``, :func:`straight_line_detour`), used for moves executed as a
+  straight line, which track their line to a few millimetres: it sees a detour or an overshoot
+  of the long first move from home and of a demo's last key action, whose end state no later
+  row holds. Datasets collected before the column existed are clustered without it.
 
 1. each group's points are scaled robustly: (x - median) / spread, the spread the MAD (x 1.4826)
-   floored at ``spread_floor_rel`` of the median and at 0.02 rad / 0.5 J / 0.05 rad
+   floored at ``spread_floor_rel`` of the median and at 0.02 rad / 0.5 J / 0.05 rad / 1 cm
    (``spread_floor_*``), so that metering noise in a very repeatable step is not an anomaly;
 2. HDBSCAN (``allow_single_cluster``: one typical mode is the common case) finds the modes,
    clusters of at least ``min_cluster_fraction`` of the group (and ``min_cluster_size_floor``);
 3. a point is atypical if HDBSCAN leaves it in no cluster *and* it lies more than
    ``max_deviation`` robust spreads from its (``min_samples`` - 1)-th nearest neighbour in the
-   group: HDBSCAN alone also
-   rejects the continuous tails of a step's distribution (a contact that costs a little more,
-   a longer reach), which are ordinary executions; an atypical one lies apart.
+   group: HDBSCAN alone also rejects the continuous tails of a step's distribution (a contact
+   that costs a little more, a longer reach), which are ordinary executions; an atypical one
+   lies apart.
 
 A group with fewer than ``2 * min_cluster_size_floor`` points is too small for HDBSCAN: all of
-its points are candidates for step 3. On 12 x 40 clean demos with
-8 % of the demos given one injected detour, collision or overshoot (:mod:`eril.data.inject`,
-``benchmarks/bench_filter.py``) it finds 85-92 % of the injected executions (all collisions;
-the misses are detours and overshoots on long free-space moves and on a demo's last key
-action, whose excess motion is unknown) and removes 1.7 % of the clean key actions (1.1 % of
-the 12 x 50 d50 dataset; the previous whole-task filter: 13 %). Most of what it flags in clean
-data is itself atypical (IK wrist flips that quadruple a short move, planned paths at 17x the
-usual work), so precision against the injected ground truth alone is 0.39-0.43; over the flags
-the injection added, 0.92-0.93. On the seed-3 full run's 12 x 100 demos (96 injections): recall
-0.82, clean removal 0.80 %, precision 0.56 against the injected rows and 0.99 over the added
-flags. 7 of the 17 misses are injections that changed the key action's work by less than 10 %
-against the same episode's clean execution (detours and overshoots of the long first move from
-home, 6 of them *lowering* its work): atypical paths, but not atypical work. Of the injections
-that changed the work by 10 % or more, 0.89 are found. The 64 flags in the clean data have a
-median arm motion 2.4x their waypoint's (work 1.4x, duration 1.9x). The key action's duration
-as a fourth coordinate: recall 0.87, clean removal 0.96 %, precision 0.51 (not adopted).
+its points are candidates for step 3.
+
+Validation (``benchmarks/bench_filter.py``): 12 x 100 clean demos (collection seed 0, 2
+counterfactuals per key action), 8 % of each task's demos given one injected detour, collision
+or overshoot (:mod:`eril.data.inject`; 94 injections). Recall 0.97 (collisions 30/30, detours
+28/30, overshoots 33/34; without the TCP detour 0.89), 0.83 % of the clean key actions removed
+(the paper's whole-task filter: 12.75 %), precision 0.93 over the flags that the injection
+added. Precision against the injected rows alone is 0.58: 59 of the flags are rows that the
+filter also flags in the clean data, and those are themselves atypical (IK wrist flips that
+quadruple a short move, planned paths at many times the usual work; on an earlier dataset
+their median arm motion was 2.4x their waypoint's). The key action's duration as a further
+coordinate was tried (recall +0.05, precision -0.05 at the time): not adopted.
 
 Nothing is deleted: a boolean ``atypical`` column is added to every data shard (False for key
 actions of failed episodes, which no learner trains on, and for counterfactual rows), the
