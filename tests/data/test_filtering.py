@@ -9,7 +9,7 @@ import pytest
 
 from eril.data.collect import CollectConfig, collect
 from eril.data.dataset import load_key_actions
-from eril.data.filtering import FilterConfig, atypical_mask, filter_dataset, flag_atypical
+from eril.data.filtering import FilterConfig, atypical_mask, filter_dataset, flag_atypical, straight_line_detour
 from eril.data.schema import DatasetError, write_shard_table
 from eril.errors import ConfigError
 
@@ -124,6 +124,33 @@ def test_the_tcp_detour_finds_an_overshoot_that_motion_and_work_hide():
     with_detour, _ = atypical_mask(motion, work, FilterConfig(), detour=detour)
     assert not without[0]
     assert with_detour[0] and with_detour[1:].mean() < 0.05
+
+
+def test_only_straight_line_moves_are_judged_by_their_tcp_detour():
+    """A planned path around an obstacle is long by nature; a straight-line move that detours is not."""
+    rng = np.random.default_rng(5)
+    n = 60
+    frame = pd.DataFrame(
+        {
+            "task": "t",
+            "episode": np.arange(n),
+            "k": 0,
+            "waypoint": "approach",
+            "arm_motion": rng.normal(1.5, 0.1, n),
+            "action_work": rng.normal(30.0, 1.5, n),
+            "tcp_detour": np.abs(rng.normal(0.0, 0.002, n)),
+            "motion": "linear",
+            "episode_success": True,
+            "counterfactual": False,
+        }
+    )
+    frame.loc[:4, "motion"] = "planned"  # 5 planned paths, each its own long way round
+    frame.loc[:4, "tcp_detour"] = [0.2, 0.5, 0.9, 0.3, 1.2]
+    frame.loc[10, "tcp_detour"] = 0.15  # a straight-line move that went 15 cm out of its way
+    assert np.isnan(straight_line_detour(frame)[:5]).all()
+    flags, _ = flag_atypical(frame)
+    assert flags[flags].index.tolist() == [10]
+    assert not flag_atypical(frame, FilterConfig(use_tcp_detour=False))[0].any()
 
 
 def test_a_rare_kind_of_key_action_is_not_atypical_but_a_detour_is():
