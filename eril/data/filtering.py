@@ -183,10 +183,11 @@ def excess_motion(rows: pd.DataFrame) -> pd.Series:
 def straight_line_detour(rows: pd.DataFrame) -> np.ndarray:
     """The TCP detour [m] of the key actions executed as a straight Cartesian line, NaN for the rest.
 
-    A straight-line move tracks its line to a few millimetres (median 1.3 mm, at most 5 mm on
-    3,600 clean moves of 3 tasks), however long it is, so a centimetre of detour is a departure
-    from it. A planned move's path around an obstacle is long by nature and differs from plan to
-    plan (1 cm to 1.5 m): there the detour says nothing, and its arm motion and work remain.
+    A straight-line move tracks its line to a few millimetres however long it is (7,858 clean
+    ones of 12 tasks: median 1.1 mm, 3 cm at most), so a centimetre of detour is a departure from
+    it. A planned move's path around an obstacle is long by nature and differs from plan to plan
+    (132 clean ones: median 9 cm, up to 1.5 m): there the detour says nothing, and its arm motion
+    and work remain.
     """
     detour = rows["tcp_detour"].to_numpy(dtype=np.float64)
     return np.where(rows["motion"].to_numpy() == "linear", detour, np.nan)
