@@ -169,7 +169,12 @@ def inject_dataset(
 
 
 def _rewrite(root: Path, data_path: Path, episodes_path: Path, replaced: dict[int, tuple[dict, dict]]) -> None:
-    data = schema.read_table(data_path, schema.KEY_ACTION_SCHEMA).to_pandas()
+    from eril.data.dataset import REQUIRED_KEY_ACTION_COLUMNS
+
+    # A dataset collected before a column existed (tcp_detour, an energy measure) keeps it empty
+    # (NaN) on its old rows; the replaced episodes' rows have every column.
+    data = schema.read_table(data_path, schema.KEY_ACTION_SCHEMA, [*REQUIRED_KEY_ACTION_COLUMNS, "counterfactual"])
+    data = data.to_pandas()
     eps = schema.read_table(episodes_path, schema.EPISODE_SCHEMA).to_pandas()
     hit = [e for e in replaced if (data["episode"] == e).any()]
     if not hit:
@@ -182,7 +187,8 @@ def _rewrite(root: Path, data_path: Path, episodes_path: Path, replaced: dict[in
         for name, value in episode_row.items():
             if name != "wall_time":
                 eps.loc[eps["episode"] == e, name] = value
-    data = data.sort_values(["episode", "counterfactual", "k"], kind="stable")[schema.KEY_ACTION_SCHEMA.names]
+    data = data.sort_values(["episode", "counterfactual", "k"], kind="stable")
+    data = data.reindex(columns=schema.KEY_ACTION_SCHEMA.names)
     # Through the schema's writer, which keeps each shard's manifest (sha256) in agreement.
     schema.write_shard_table(
         root, data_path, pa.Table.from_pandas(data, schema=schema.KEY_ACTION_SCHEMA, preserve_index=False)

@@ -208,3 +208,23 @@ def test_injected_atypical_executions_are_found(dataset, tmp_path):
     hits = {(t, e, k) for t, e, k in zip(flagged.task, flagged.episode, flagged.k, strict=True)} & truth
     found = {key for key in hits if flagged[(flagged.episode == key[1]) & (flagged.k == key[2])]["atypical"].iloc[0]}
     assert len(found) >= 2  # precision and recall over many tasks: benchmarks/bench_filter.py
+
+
+def test_a_dataset_from_before_the_tcp_detour_is_injected_and_filtered(dataset, tmp_path):
+    from eril.data.inject import ground_truth, inject_dataset
+
+    root = tmp_path / "old"
+    shutil.copytree(dataset, root)
+    for path in sorted((root / "data" / "push_buttons").glob("shard-*.parquet")):
+        table = pq.read_table(path)
+        write_shard_table(root, path, table.drop(["tcp_detour"]))
+    assert "tcp_detour" not in load_key_actions(root).columns
+    _, params = flag_atypical(load_key_actions(root))  # clustered without the coordinate
+    assert params["push_buttons"]
+    inject_dataset(root, fraction=0.1, seed=3)
+    rows = load_key_actions(root)
+    replaced = rows["episode"].isin({e for _, e, _ in ground_truth(root)}).to_numpy()
+    assert replaced.any() and rows.loc[replaced, "tcp_detour"].notna().all()  # re-executed: every column
+    assert rows.loc[~replaced, "tcp_detour"].isna().all()
+    filter_dataset(root, plots=False)
+    assert load_key_actions(root)["atypical"].any()
