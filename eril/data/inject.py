@@ -27,6 +27,7 @@ import pandas as pd
 import pyarrow as pa
 
 from eril.data import schema
+from eril.data.dataset import REQUIRED_KEY_ACTION_COLUMNS, load_episodes
 from eril.errors import ErilError
 from eril.robot import panda
 from eril.sim.executor import ActionResult, StepTrace
@@ -133,7 +134,6 @@ def inject_dataset(
     ``root/meta/injected.json``.
     """
     from eril.data.collect import _episode_rows
-    from eril.data.dataset import load_episodes
 
     if not 0 < fraction < 1:
         raise ValueError(f"fraction must be in (0, 1), got {fraction}")
@@ -169,8 +169,6 @@ def inject_dataset(
 
 
 def _rewrite(root: Path, data_path: Path, episodes_path: Path, replaced: dict[int, tuple[dict, dict]]) -> None:
-    from eril.data.dataset import REQUIRED_KEY_ACTION_COLUMNS
-
     # A dataset collected before a column existed (tcp_detour, an energy measure) keeps it empty
     # (NaN) on its old rows; the replaced episodes' rows have every column.
     data = schema.read_table(data_path, schema.KEY_ACTION_SCHEMA, [*REQUIRED_KEY_ACTION_COLUMNS, "counterfactual"])

@@ -125,40 +125,30 @@ def dh_link_pose(i: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def dh_forward_kinematics(q: np.ndarray) -> np.ndarray:
-    """4x4 pose of the flange in the base frame, from the modified DH chain (numpy only)."""
-    pose = np.eye(4)
-    for i in range(8):
-        a, d, alpha = DH_A[i], DH_D[i], DH_ALPHA[i]
-        theta = q[i] if i < 7 else 0.0
-        ca, sa, ct, st = np.cos(alpha), np.sin(alpha), np.cos(theta), np.sin(theta)
-        # Craig: RotX(alpha_{i-1}) TransX(a_{i-1}) RotZ(theta_i) TransZ(d_i)
-        step = np.array(
-            [
-                [ct, -st, 0.0, a],
-                [st * ca, ct * ca, -sa, -sa * d],
-                [st * sa, ct * sa, ca, ca * d],
-                [0.0, 0.0, 0.0, 1.0],
-            ]
-        )
-        pose = pose @ step
-    return pose
+    """4x4 pose of the flange in the base frame, from the modified DH chain (numpy only).
 
-
-def tcp_positions(q: np.ndarray) -> np.ndarray:
-    """TCP positions [m, base frame] of joint configurations ``q`` (n, 7): the DH chain, batched."""
-    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-    n = len(q)
+    ``q``: one configuration (7,) -> (4, 4), or a batch (n, 7) -> (n, 4, 4)."""
+    q = np.asarray(q, dtype=np.float64)
+    batch = np.atleast_2d(q)
+    n = len(batch)
     pose = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
     for i in range(8):
         a, d, alpha = DH_A[i], DH_D[i], DH_ALPHA[i]
-        theta = q[:, i] if i < 7 else np.zeros(n)
+        theta = batch[:, i] if i < 7 else np.zeros(n)
         ca, sa, ct, st = np.cos(alpha), np.sin(alpha), np.cos(theta), np.sin(theta)
+        # Craig: RotX(alpha_{i-1}) TransX(a_{i-1}) RotZ(theta_i) TransZ(d_i)
         step = np.zeros((n, 4, 4))
         step[:, 0, 0], step[:, 0, 1], step[:, 0, 3] = ct, -st, a
         step[:, 1, 0], step[:, 1, 1], step[:, 1, 2], step[:, 1, 3] = st * ca, ct * ca, -sa, -sa * d
         step[:, 2, 0], step[:, 2, 1], step[:, 2, 2], step[:, 2, 3] = st * sa, ct * sa, ca, ca * d
         step[:, 3, 3] = 1.0
         pose = pose @ step
+    return pose if q.ndim == 2 else pose[0]
+
+
+def tcp_positions(q: np.ndarray) -> np.ndarray:
+    """TCP positions [m, base frame] of joint configurations ``q`` (n, 7)."""
+    pose = dh_forward_kinematics(np.atleast_2d(q))
     return pose[:, :3, 3] + pose[:, :3, 2] * TCP_OFFSET
 
 
